@@ -1,0 +1,235 @@
+"""LaikagoWalk: the paper's gait task on flat ground, as a Brax-API MJX environment.
+
+Observation (37): 12 joint angles, 12 joint velocities (SDK/motor convention), 4 binary foot
+contacts, base position, roll/pitch/yaw, base linear acceleration (base frame). Action (12) in
+[-1, 1]: residual joint-angle targets, times `action_scale` rad, added to an open-loop trot
+(`robot.trajectory_generator`) and tracked by the MJCF's PD position actuators. A zero action
+walks the generator's own gait.
+
+Reward, in the paper's form: r = w_v * s_v * r_v + w_o * s_o * r_o + w_e * s_e * r_e, with
+r_v the base's forward progress along the desired direction during the step (m), r_o = 1 -
+tan(0.16 (roll^2 + pitch^2)), r_e = -(motor energy spent in the step, J). The per-term unit
+scales s_* make walking beat standing still; docs/model.md has the measurements.
+
+The env is Markov in MuJoCo's data alone (generator phase from `data.time`; progress and
+acceleration from the state before the step), so Brax's auto-reset, which swaps in the first
+pipeline state but keeps `info`, resets everything that matters.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+from brax.envs.base import Env, State
+from ml_collections import config_dict
+from mujoco import mjx
+
+from retd3_jax import robot
+
+METRIC_NAMES = (
+    "reward_velocity",
+    "reward_orientation",
+    "reward_energy",
+    "forward_velocity",
+    "energy",
+    "com_height",
+    "y_deviation",
+    "forward_distance",
+    "fell",
+    "nonfinite",
+)
+
+
+def default_config() -> config_dict.ConfigDict:
+    return config_dict.create(
+        sim_dt=robot.SIM_DT,
+        n_substeps=robot.SUBSTEPS,
+        episode_length=robot.EPISODE_STEPS,
+        action_scale=0.25,  # rad of residual per unit of action
+        init_joint_noise=0.05,  # rad, uniform, on each joint at reset
+        generator=config_dict.create(frequency=2.0, swing_amplitude=0.08, knee_lift=0.3),
+        reward=config_dict.create(
+            # The paper's weights.
+            velocity_weight=0.3,
+            orientation_weight=0.5,
+            energy_weight=0.2,
+            # Unit scales: r_v per metre of progress (500/m = 1 per 0.1 m/s at 50 Hz), r_e per joule.
+            velocity_scale=500.0,
+            orientation_scale=1.0,
+            energy_scale=0.1,
+            direction=(1.0, 0.0),
+        ),
+        termination=config_dict.create(min_base_height=0.25, max_tilt=0.8),
+    )
+
+
+def _apply_overrides(config: config_dict.ConfigDict, overrides: dict[str, Any], prefix: str = "") -> None:
+    for key, value in overrides.items():
+        if key not in config:
+            raise KeyError(f"unknown LaikagoWalk config key '{prefix}{key}'; valid: {sorted(config.keys())}")
+        if isinstance(config[key], config_dict.ConfigDict):
+            if not isinstance(value, dict):
+                raise TypeError(f"config key '{prefix}{key}' is a group; pass a dict, got {value!r}")
+            _apply_overrides(config[key], value, prefix=f"{prefix}{key}.")
+        else:
+            config[key] = value
+
+
+def _validate(config: config_dict.ConfigDict) -> None:
+    positive = {
+        "sim_dt": config.sim_dt,
+        "n_substeps": config.n_substeps,
+        "episode_length": config.episode_length,
+        "generator.frequency": config.generator.frequency,
+        "termination.max_tilt": config.termination.max_tilt,
+    }
+    for name, value in positive.items():
+        if not value > 0:
+            raise ValueError(f"LaikagoWalk config '{name}' must be positive, got {value}")
+    if config.action_scale < 0 or config.init_joint_noise < 0:
+        raise ValueError("LaikagoWalk 'action_scale' and 'init_joint_noise' must be >= 0")
+    # tan(0.16 * (roll^2 + pitch^2)) has its pole at roll^2 + pitch^2 = pi / 0.32 = 9.8; a fall must
+    # end the episode long before the orientation reward can blow up.
+    if 2 * config.termination.max_tilt**2 >= 0.5 * np.pi / 0.32:
+        raise ValueError(
+            f"termination.max_tilt={config.termination.max_tilt} rad lets the orientation reward approach its pole"
+        )
+    if len(config.reward.direction) != 2 or np.linalg.norm(config.reward.direction) == 0:
+        raise ValueError(f"reward.direction must be a non-zero 2-vector, got {config.reward.direction}")
+
+
+class LaikagoWalk(Env):
+    """Flat-ground gait learning for the Laikago, 600-step episodes (the episode limit is applied by
+    Brax's EpisodeWrapper: `retd3_jax.envs.wrap_for_training`)."""
+
+    def __init__(self, config: config_dict.ConfigDict | None = None, **overrides: Any):
+        self._config = (config or default_config()).copy_and_resolve_references()
+        _apply_overrides(self._config, overrides)
+        _validate(self._config)
+        cfg = self._config
+
+        mj_model = mujoco.MjModel.from_xml_path(str(robot.SCENE_XML))
+        mj_model.opt.timestep = cfg.sim_dt
+        self.mj_model = mj_model
+        self._mjx_model = mjx.put_model(mj_model, impl="jax")
+        self._n_substeps = int(cfg.n_substeps)
+
+        home = mj_model.key("home")
+        self._home_qpos = jnp.asarray(home.qpos)
+        self._joint_lower, self._joint_upper = (jnp.asarray(v) for v in robot.urdf_joint_limits())
+        self._toe_body_ids = np.array([mj_model.body(n).id for n in robot.TOE_LINKS])
+        self._base_body_id = mj_model.body(robot.BASE_LINK).id
+        self._generator = {k: float(v) for k, v in cfg.generator.items()}
+        direction = np.asarray(cfg.reward.direction, dtype=np.float32)
+        self._direction = jnp.asarray(direction / np.linalg.norm(direction))
+
+    # --- Brax Env API -------------------------------------------------------------------------
+    @property
+    def config(self) -> config_dict.ConfigDict:
+        return self._config
+
+    @property
+    def observation_size(self) -> int:
+        return robot.OBS_SIZE
+
+    @property
+    def action_size(self) -> int:
+        return robot.ACTION_SIZE
+
+    @property
+    def backend(self) -> str:
+        return "mjx"
+
+    @property
+    def dt(self) -> float:
+        return self._config.sim_dt * self._n_substeps
+
+    @property
+    def mjx_model(self) -> mjx.Model:
+        return self._mjx_model
+
+    def reset(self, rng: jax.Array) -> State:
+        rng, noise_key = jax.random.split(rng)
+        noise = self._config.init_joint_noise
+        joints = self._home_qpos[7:] + jax.random.uniform(noise_key, (robot.NUM_JOINTS,), minval=-noise, maxval=noise)
+        joints = jnp.clip(joints, self._joint_lower, self._joint_upper)
+        qpos = self._home_qpos.at[7:].set(joints)
+        data = mjx.make_data(self._mjx_model, impl="jax").replace(qpos=qpos, ctrl=joints)
+        data = mjx.forward(self._mjx_model, data)
+        zero = jnp.zeros(())
+        obs = self._observation(data, jnp.zeros(3))
+        metrics = {name: zero for name in METRIC_NAMES}
+        metrics["com_height"] = data.subtree_com[self._base_body_id, 2]
+        return State(data, obs, zero, zero, metrics, {"rng": rng})
+
+    def step(self, state: State, action: jax.Array) -> State:
+        cfg = self._config
+        before = state.pipeline_state
+        action = jnp.clip(action, -1.0, 1.0)
+        target_sdk = self.generator_targets(before.time) + cfg.action_scale * action
+        ctrl = robot.sdk_to_urdf(target_sdk, jnp)
+        ctrl = jnp.clip(ctrl, self._joint_lower, self._joint_upper)
+        data, energy = self._physics(before.replace(ctrl=ctrl))
+
+        finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)) & jnp.isfinite(energy)
+        # A blown-up state never leaves the env: keep the last good one, which auto-reset then replaces.
+        data = jax.tree.map(lambda new, old: jnp.where(finite, new, old), data, before)
+        energy = jnp.where(finite, energy, 0.0)
+
+        lin_acc = (data.qvel[:3] - before.qvel[:3]) / self.dt
+        obs = self._observation(data, lin_acc)
+        rpy = robot.quat_to_rpy(data.qpos[3:7], jnp)
+        progress = jnp.dot(self._direction, data.qpos[:2] - before.qpos[:2])
+        r = cfg.reward
+        terms = {
+            "reward_velocity": r.velocity_weight * r.velocity_scale * progress,
+            "reward_orientation": r.orientation_weight * r.orientation_scale * robot.orientation_reward(rpy[0], rpy[1], jnp),
+            "reward_energy": -r.energy_weight * r.energy_scale * energy,
+        }
+        reward = jnp.where(finite, sum(terms.values()), 0.0)
+
+        t = cfg.termination
+        fell = (data.qpos[2] < t.min_base_height) | (jnp.abs(rpy[0]) > t.max_tilt) | (jnp.abs(rpy[1]) > t.max_tilt)
+        done = (fell | ~finite).astype(jnp.float32)
+        position = data.qpos[:2]
+        metrics = {
+            **{k: jnp.where(finite, v, 0.0) for k, v in terms.items()},
+            "forward_velocity": progress / self.dt,
+            "energy": energy,
+            "com_height": data.subtree_com[self._base_body_id, 2],
+            "y_deviation": self._direction[0] * position[1] - self._direction[1] * position[0],
+            "forward_distance": jnp.dot(self._direction, position),
+            "fell": fell.astype(jnp.float32),
+            "nonfinite": (~finite).astype(jnp.float32),
+        }
+        return state.replace(pipeline_state=data, obs=obs, reward=reward, done=done, metrics=metrics)
+
+    # --- pieces -------------------------------------------------------------------------------
+    def generator_targets(self, time: jax.Array) -> jax.Array:
+        """SDK joint targets of the open-loop trot at simulation time `time` (zero-action gait)."""
+        return robot.trajectory_generator(time, self._generator, jnp)
+
+    def _physics(self, data: mjx.Data) -> tuple[mjx.Data, jax.Array]:
+        """n_substeps of MJX; energy = sum |torque * joint velocity| * dt, the torque applied over a
+        substep times the velocity at its start (the same rule the PyBullet replay uses)."""
+        dt = self._config.sim_dt
+
+        def substep(carry, _):
+            data, energy = carry
+            joint_velocity = data.qvel[6:]
+            data = mjx.step(self._mjx_model, data)
+            energy = energy + jnp.sum(jnp.abs(data.actuator_force * joint_velocity)) * dt
+            return (data, energy), None
+
+        (data, energy), _ = jax.lax.scan(substep, (data, jnp.zeros(())), None, length=self._n_substeps)
+        return data, energy
+
+    def _observation(self, data: mjx.Data, lin_acc_world: jax.Array) -> jax.Array:
+        toe_heights = data.xpos[self._toe_body_ids, 2]
+        return robot.build_observation(
+            data.qpos[7:], data.qvel[6:], toe_heights, data.qpos[:3], data.qpos[3:7], lin_acc_world, jnp
+        ).astype(jnp.float32)
