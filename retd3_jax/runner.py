@@ -1,0 +1,493 @@
+"""A training run on disk: resolved config, metrics, checkpoints, evaluation, export, summary.
+
+`train.py` parses flags into a config dict (`resolve_config`) and calls `run(config, run_dir)`.
+The jitted work lives in `retd3_jax.training`; this module is the host loop around it: it only
+logs, evaluates, checkpoints and exports between compiled chunks.
+
+Run directory:
+  config.json        the resolved config (what --resume continues)
+  metrics.csv        one row per (report, seed): training and evaluation metrics
+  tb/                the same metrics for TensorBoard
+  checkpoints/       orbax checkpoints of the full training state (replay buffer if --save-buffer)
+  policy.npz         the final policy of the first seed (policy_seed<S>.npz for every seed)
+  final_eval.npz     per-step traces of the final evaluation episodes (com_height, y_deviation, ...)
+  reward_curve.png   evaluation and training return against env steps
+  summary.json       the end-of-run summary that is also printed
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+import signal
+import time
+from pathlib import Path
+from typing import Any
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from retd3_jax import envs, policy_file
+from retd3_jax.agents.off_policy import ALGORITHMS, AgentConfig
+from retd3_jax.training import TrainConfig, make_evaluate, make_multi_seed
+
+CONFIG_FILE = "config.json"
+METRICS_FILE = "metrics.csv"
+PRESETS = ("parallel", "paper")
+# A resumed run may change only how long it goes on and how often it reports.
+RESUMABLE_CHANGES = ("total_steps", "eval_every", "checkpoint_every", "progress")
+REPLAY_RATIO = 16  # parallel preset: gradient samples per collected transition
+
+
+class RunError(RuntimeError):
+    """A problem with the run directory, its config or its checkpoints, with a message for the user."""
+
+
+# ------------------------------------------------------------------------------------------------
+# Config
+# ------------------------------------------------------------------------------------------------
+
+
+def defaults() -> dict[str, Any]:
+    a = AgentConfig()
+    return dict(
+        algo="retd3", n_critics=a.n_critics, num_envs=512, total_steps=1_000_000, seeds=[0], preset="parallel",
+        batch_size=None, updates_per_step=None, learning_starts=10_000, buffer_size=a.buffer_capacity,
+        steps_per_chunk=None, eval_every=100_000, eval_episodes=4, checkpoint_every=200_000, save_buffer=False,
+        hidden=list(a.hidden), actor_lr=a.actor_lr, critic_lr=a.critic_lr, gamma=a.gamma, tau=a.tau,
+        policy_delay=a.policy_delay, exploration_noise=a.exploration_noise, target_noise=a.target_noise,
+        target_noise_clip=a.target_noise_clip, env={}, progress=True,
+    )
+
+
+def resolve_config(overrides: dict[str, Any]) -> dict[str, Any]:
+    """Defaults <- preset <- explicit overrides, then derived sizes; validated, JSON-able."""
+    unknown = set(overrides) - set(defaults())
+    if unknown:
+        raise ValueError(f"unknown config keys: {sorted(unknown)}")
+    preset = overrides.get("preset") or "parallel"
+    if preset not in PRESETS:
+        raise ValueError(f"--preset must be one of {PRESETS}, got {preset!r}")
+    cfg = defaults()
+    if preset == "paper":
+        # Table 3 literally: one env, batch 256, one gradient update per env step.
+        cfg.update(num_envs=1, batch_size=256, updates_per_step=1)
+    cfg.update({k: v for k, v in overrides.items() if v is not None})
+    if cfg["algo"] == "td3" and "n_critics" not in overrides:
+        cfg["n_critics"] = 2
+    n = cfg["num_envs"]
+    if cfg["batch_size"] is None:
+        # Large batches keep the GPU busy; fewer, larger updates than Table 3 per collected
+        # transition (docs/benchmarks.md has the measurements behind these choices).
+        cfg["batch_size"] = int(min(4096, max(256, 2 * n)))
+    if cfg["updates_per_step"] is None:
+        cfg["updates_per_step"] = max(1, math.ceil(REPLAY_RATIO * n / cfg["batch_size"]))
+    if cfg["steps_per_chunk"] is None:
+        report = min(cfg["eval_every"], cfg["checkpoint_every"], max(cfg["total_steps"] // 20, n))
+        cfg["steps_per_chunk"] = max(1, report // n)
+    validate(cfg)
+    return cfg
+
+
+def validate(cfg: dict[str, Any]) -> None:
+    def flag(name):
+        return "--" + name.replace("_", "-")
+
+    if cfg["algo"] not in ALGORITHMS:
+        raise ValueError(f"{flag('algo')}: unknown algorithm {cfg['algo']!r}; available: {sorted(ALGORITHMS)}")
+    for name in ("num_envs", "total_steps", "batch_size", "updates_per_step", "buffer_size", "steps_per_chunk",
+                 "eval_every", "eval_episodes", "checkpoint_every", "policy_delay"):
+        if not isinstance(cfg[name], int) or cfg[name] <= 0:
+            raise ValueError(f"{flag(name)} must be a positive integer, got {cfg[name]!r}")
+    if cfg["learning_starts"] < 0:
+        raise ValueError(f"{flag('learning_starts')} must be >= 0, got {cfg['learning_starts']}")
+    if cfg["algo"] == "retd3" and cfg["n_critics"] < 2:
+        raise ValueError(f"{flag('n_critics')} must be >= 2 for retd3 (it draws a pair of critics), got {cfg['n_critics']}")
+    if cfg["algo"] == "td3" and cfg["n_critics"] != 2:
+        raise ValueError(f"{flag('n_critics')}: td3 uses exactly 2 critics, got {cfg['n_critics']}")
+    if cfg["batch_size"] > cfg["buffer_size"]:
+        raise ValueError(f"{flag('batch_size')} {cfg['batch_size']} is larger than {flag('buffer_size')} {cfg['buffer_size']}")
+    if cfg["num_envs"] > cfg["buffer_size"]:
+        raise ValueError(f"{flag('num_envs')} {cfg['num_envs']} is larger than {flag('buffer_size')} {cfg['buffer_size']}")
+    if not cfg["seeds"] or len(set(cfg["seeds"])) != len(cfg["seeds"]):
+        raise ValueError(f"{flag('seeds')} must be distinct integers, got {cfg['seeds']}")
+    if not cfg["hidden"] or min(cfg["hidden"]) <= 0:
+        raise ValueError(f"{flag('hidden')} sizes must be positive, got {cfg['hidden']}")
+    ndev = jax.device_count()
+    if cfg["num_envs"] % ndev:
+        raise ValueError(f"{flag('num_envs')} {cfg['num_envs']} does not divide across {ndev} devices")
+    envs.make("LaikagoWalk", **cfg["env"])  # refuses unknown or invalid env overrides
+
+
+def train_config(cfg: dict[str, Any]) -> TrainConfig:
+    agent = AgentConfig(
+        algo=cfg["algo"], n_critics=cfg["n_critics"], critic_lr=cfg["critic_lr"], actor_lr=cfg["actor_lr"],
+        gamma=cfg["gamma"], tau=cfg["tau"], batch_size=cfg["batch_size"], buffer_capacity=cfg["buffer_size"],
+        policy_delay=cfg["policy_delay"], target_noise=cfg["target_noise"],
+        target_noise_clip=cfg["target_noise_clip"], exploration_noise=cfg["exploration_noise"],
+        hidden=tuple(cfg["hidden"]),
+    )
+    return TrainConfig(agent=agent, num_envs=cfg["num_envs"], learning_starts=cfg["learning_starts"],
+                       updates_per_step=cfg["updates_per_step"], steps_per_chunk=cfg["steps_per_chunk"])
+
+
+def load_run_config(run_dir: Path, overrides: dict[str, Any]) -> dict[str, Any]:
+    """The saved config of a run to resume, with the few changes a resume may make."""
+    path = run_dir / CONFIG_FILE
+    if not path.is_file():
+        raise RunError(f"--resume {run_dir}: no {CONFIG_FILE} there; is this a run directory?")
+    try:
+        saved = json.loads(path.read_text())
+    except json.JSONDecodeError as e:
+        raise RunError(f"--resume {run_dir}: {CONFIG_FILE} is corrupt ({e})") from e
+    conflicts = [
+        f"--{k.replace('_', '-')}: run has {saved.get(k)!r}, asked for {v!r}"
+        for k, v in overrides.items()
+        if v is not None and k not in RESUMABLE_CHANGES and saved.get(k) != v
+    ]
+    if conflicts:
+        raise RunError(f"--resume {run_dir}: incompatible with the saved run:\n  " + "\n  ".join(conflicts))
+    saved.update({k: v for k, v in overrides.items() if k in RESUMABLE_CHANGES and v is not None})
+    validate(saved)
+    return saved
+
+
+# ------------------------------------------------------------------------------------------------
+# Checkpoints
+# ------------------------------------------------------------------------------------------------
+
+
+class Checkpoints:
+    """Orbax checkpoints of the whole training state; the replay buffer only if asked for."""
+
+    def __init__(self, directory: Path, save_buffer: bool):
+        import orbax.checkpoint as ocp
+
+        self._ocp = ocp
+        self.save_buffer = save_buffer
+        self.manager = ocp.CheckpointManager(
+            directory.absolute(),
+            options=ocp.CheckpointManagerOptions(max_to_keep=2, enable_async_checkpointing=False),
+        )
+
+    def _tree(self, ts) -> dict[str, Any]:
+        tree = {"agent": ts.agent, "env_state": ts.env_state, "env_steps": ts.env_steps, "rng": ts.rng}
+        if self.save_buffer:
+            tree["buffer"] = ts.buffer
+        return tree
+
+    @staticmethod
+    def _flat(tree) -> dict[str, Any]:
+        # Orbax refuses zero-size arrays (MJX keeps a few, e.g. `act`); they carry no data, so
+        # only the others are stored, keyed by their position in the tree.
+        return {f"{i:05d}": x for i, x in enumerate(jax.tree.leaves(tree)) if x.size > 0}
+
+    def latest_step(self) -> int | None:
+        return self.manager.latest_step()
+
+    def save(self, ts, step: int, host: dict[str, float]) -> None:
+        item = {"state": self._flat(self._tree(ts)), "host": {k: np.float64(v) for k, v in host.items()}}
+        self.manager.save(step, args=self._ocp.args.StandardSave(item), force=True)
+        self.manager.wait_until_finished()
+
+    def restore(self, template_ts, host_template: dict[str, float]):
+        step = self.manager.latest_step()
+        if step is None:
+            raise RunError(f"no checkpoint in {self.manager.directory}")
+        template = self._tree(template_ts)
+        abstract = jax.tree.map(
+            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None)),
+            {"state": self._flat(template), "host": {k: np.float64(v) for k, v in host_template.items()}},
+        )
+        try:
+            item = self.manager.restore(step, args=self._ocp.args.StandardRestore(abstract))
+            stored = item["state"]
+            if set(stored) != set(abstract["state"]):
+                raise ValueError(f"{len(stored)} arrays stored, this run has {len(abstract['state'])}")
+            for key, want in abstract["state"].items():
+                if stored[key].shape != want.shape or stored[key].dtype != want.dtype:
+                    raise ValueError(f"array {key}: stored {stored[key].shape} {stored[key].dtype}, run needs {want.shape} {want.dtype}")
+        except Exception as e:  # orbax raises many types for unreadable or mismatched files
+            raise RunError(
+                f"checkpoint {step} in {self.manager.directory} is corrupt or does not fit this run's "
+                f"networks/critics/envs ({type(e).__name__}: {str(e).splitlines()[0][:300] if str(e) else ''})"
+            ) from e
+        leaves, treedef = jax.tree.flatten(template)
+        leaves = [stored.get(f"{i:05d}", x) for i, x in enumerate(leaves)]
+        tree = jax.tree.unflatten(treedef, leaves)
+        ts = template_ts.replace(agent=tree["agent"], env_state=tree["env_state"], env_steps=tree["env_steps"],
+                                 rng=tree["rng"])
+        if self.save_buffer:
+            ts = ts.replace(buffer=tree["buffer"])
+        return ts, step, {k: float(v) for k, v in item["host"].items()}
+
+    def close(self) -> None:
+        self.manager.close()
+
+
+# ------------------------------------------------------------------------------------------------
+# Metrics
+# ------------------------------------------------------------------------------------------------
+
+
+class MetricsLog:
+    """Long-format CSV (one row per report and seed) plus TensorBoard; flushed after every report."""
+
+    def __init__(self, run_dir: Path, resume_from_step: int | None):
+        self.path = run_dir / METRICS_FILE
+        self.rows: list[dict[str, Any]] = []
+        if resume_from_step is not None and self.path.is_file():
+            with self.path.open() as f:
+                # Rows written after the checkpoint we resume from would be duplicated: drop them.
+                self.rows = [r for r in csv.DictReader(f) if float(r["env_steps"]) <= resume_from_step]
+        self._write_all()
+        from tensorboardX import SummaryWriter
+
+        self.tb = SummaryWriter(str(run_dir / "tb"), purge_step=resume_from_step)
+
+    def _fieldnames(self) -> list[str]:
+        names: list[str] = []
+        for r in self.rows:
+            names += [k for k in r if k not in names]
+        return names
+
+    def _write_all(self) -> None:
+        tmp = self.path.with_suffix(".tmp")
+        with tmp.open("w", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=self._fieldnames(), restval="")
+            writer.writeheader()
+            writer.writerows(self.rows)
+        tmp.replace(self.path)
+
+    def add(self, env_steps: int, per_seed: list[dict[str, float]], seeds: list[int]) -> None:
+        for seed, values in zip(seeds, per_seed):
+            self.rows.append({"env_steps": env_steps, "seed": seed, **values})
+        self._write_all()
+        for key in per_seed[0]:
+            vals = [v[key] for v in per_seed if key in v and np.isfinite(v[key])]
+            if vals:
+                self.tb.add_scalar(key, float(np.mean(vals)), env_steps)
+        self.tb.flush()
+
+    def close(self) -> None:
+        self.tb.close()
+
+
+# ------------------------------------------------------------------------------------------------
+# Evaluation summaries
+# ------------------------------------------------------------------------------------------------
+
+
+def eval_summary(result) -> list[dict[str, float]]:
+    """Per seed: mean over episodes of return, survival, COM height band, max |y|, distance."""
+    out = []
+    r = jax.tree.map(np.asarray, result)
+    for s in range(r.returns.shape[0]):
+        alive = r.alive[s] > 0
+        com = np.where(alive, r.metrics["com_height"][s], np.nan)
+        y = np.where(alive, np.abs(r.metrics["y_deviation"][s]), np.nan)
+        last = np.maximum(r.lengths[s].astype(int) - 1, 0)
+        dist = r.metrics["forward_distance"][s][np.arange(len(last)), last]
+        out.append({
+            "eval_return": float(np.mean(r.returns[s])),
+            "eval_length": float(np.mean(r.lengths[s])),
+            "eval_com_band": float(np.mean(np.nanmax(com, axis=1) - np.nanmin(com, axis=1))),
+            "eval_com_mean": float(np.nanmean(com)),
+            "eval_y_deviation": float(np.mean(np.nanmax(y, axis=1))),
+            "eval_forward_distance": float(np.mean(dist)),
+        })
+    return out
+
+
+def _train_row(metrics: dict[str, np.ndarray], s: int) -> dict[str, float]:
+    row = {}
+    for k, v in metrics.items():
+        if k == "env_steps":
+            continue
+        row[k.replace("/", "_")] = float(np.asarray(v)[s])
+    return row
+
+
+def reward_curve_png(rows: list[dict[str, Any]], path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
+    for key, label in (("eval_return", "evaluation return"), ("episode_return", "training episodes")):
+        pts: dict[float, list[float]] = {}
+        for r in rows:
+            v = r.get(key, "")
+            if v not in ("", None) and np.isfinite(float(v)):
+                pts.setdefault(float(r["env_steps"]), []).append(float(v))
+        if pts:
+            x = np.array(sorted(pts))
+            m = np.array([np.mean(pts[k]) for k in x])
+            sd = np.array([np.std(pts[k]) for k in x])
+            ax.plot(x, m, marker="o" if key == "eval_return" else None, ms=3, label=label)
+            ax.fill_between(x, m - sd, m + sd, alpha=0.2)
+    ax.set_xlabel("env steps")
+    ax.set_ylabel("return (600-step episode)")
+    ax.set_title(title)
+    ax.grid(alpha=0.3)
+    ax.legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+# ------------------------------------------------------------------------------------------------
+# The run
+# ------------------------------------------------------------------------------------------------
+
+
+def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, Any]:
+    """Train (or continue) the run in `run_dir`; returns the summary."""
+    run_dir.mkdir(parents=True, exist_ok=True)
+    if not resume:
+        if (run_dir / CONFIG_FILE).exists():
+            raise RunError(f"{run_dir} already holds a run; pass --resume {run_dir} to continue it, or another --logdir/--run-name")
+    (run_dir / CONFIG_FILE).write_text(json.dumps(cfg, indent=2) + "\n")
+
+    tcfg = train_config(cfg)
+    env = envs.make("LaikagoWalk", **cfg["env"])
+    episode_length = env.config.episode_length
+    wrapped = envs.wrap_for_training(env, episode_length)
+    seeds = list(cfg["seeds"])
+    init, train_chunk = make_multi_seed(wrapped, tcfg)
+    evaluate = jax.jit(jax.vmap(make_evaluate(env, cfg["eval_episodes"], episode_length)))
+
+    checkpoints = Checkpoints(run_dir / "checkpoints", cfg["save_buffer"])
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+    ts = init(keys)
+    host = {"wall_time": 0.0}
+    start_step = None
+    if resume:
+        if checkpoints.latest_step() is None:
+            raise RunError(f"--resume {run_dir}: the run has no checkpoint yet; nothing to continue")
+        ts, start_step, host = checkpoints.restore(ts, host)
+        print(f"resumed {run_dir} at {start_step:,} env steps")
+    log = MetricsLog(run_dir, start_step if resume else None)
+
+    per_chunk = cfg["num_envs"] * cfg["steps_per_chunk"]
+    env_steps = int(np.asarray(ts.env_steps)[0])
+    total = cfg["total_steps"]
+    next_eval = (env_steps // cfg["eval_every"] + 1) * cfg["eval_every"]
+    next_ckpt = (env_steps // cfg["checkpoint_every"] + 1) * cfg["checkpoint_every"]
+    eval_key = jax.random.PRNGKey(10_000 + seeds[0])
+    latest_eval = float("nan")
+
+    stop = {"requested": False}
+
+    def request_stop(signum, frame):  # finish the chunk, checkpoint, then exit
+        stop["requested"] = True
+
+    old_handler = signal.signal(signal.SIGTERM, request_stop)
+    compile_start = time.time()
+    train_chunk = train_chunk.lower(ts).compile()
+    print(f"compiled the training chunk in {time.time() - compile_start:.1f} s")
+    bar = _progress(cfg["progress"], total, env_steps)
+    t0 = time.time() - host["wall_time"]
+    try:
+        while env_steps < total and not stop["requested"]:
+            chunk_start = time.time()
+            ts, metrics = train_chunk(ts)
+            metrics = jax.tree.map(np.asarray, metrics)
+            env_steps = int(metrics["env_steps"][0])
+            sps = per_chunk * len(seeds) / (time.time() - chunk_start)
+            rows = [dict(_train_row(metrics, s), steps_per_sec=sps, wall_time=time.time() - t0) for s in range(len(seeds))]
+            if env_steps >= next_eval or env_steps >= total:
+                ev = eval_summary(evaluate(ts.agent.actor_params, jax.random.split(eval_key, len(seeds))))
+                for r, e in zip(rows, ev):
+                    r.update(e)
+                latest_eval = float(np.mean([e["eval_return"] for e in ev]))
+                next_eval += cfg["eval_every"]
+            log.add(env_steps, rows, seeds)
+            if env_steps >= next_ckpt:
+                checkpoints.save(ts, env_steps, {"wall_time": time.time() - t0})
+                next_ckpt += cfg["checkpoint_every"]
+            returns = [r["episode_return"] for r in rows if np.isfinite(r.get("episode_return", np.nan))]
+            bar.update(env_steps, sps, latest_eval, float(np.mean(returns)) if returns else float("nan"))
+    except KeyboardInterrupt:
+        stop["requested"] = True
+    finally:
+        signal.signal(signal.SIGTERM, old_handler)
+        bar.close()
+    if checkpoints.latest_step() != env_steps:
+        checkpoints.save(ts, env_steps, {"wall_time": time.time() - t0})
+    checkpoints.close()
+    log.close()
+    if stop["requested"]:
+        print(f"stopped at {env_steps:,} env steps; checkpoint saved. Continue with: python train.py --resume {run_dir}")
+        return {"stopped": True, "env_steps": env_steps}
+
+    return finish(cfg, run_dir, env, ts, evaluate, eval_key, log.rows, time.time() - t0)
+
+
+def finish(cfg, run_dir: Path, env, ts, evaluate, eval_key, rows, wall_time: float) -> dict[str, Any]:
+    seeds = list(cfg["seeds"])
+    result = evaluate(ts.agent.actor_params, jax.random.split(eval_key, len(seeds)))
+    per_seed = eval_summary(result)
+    r = jax.tree.map(np.asarray, result)
+    np.savez_compressed(run_dir / "final_eval.npz", seeds=np.array(seeds), returns=r.returns, lengths=r.lengths,
+                        rewards=r.rewards, alive=r.alive, **{f"metric_{k}": v for k, v in r.metrics.items()})
+
+    spec = policy_file.task_spec(env.config)
+    for i, seed in enumerate(seeds):
+        params = jax.tree.map(lambda x: np.asarray(x)[i], ts.agent.actor_params)
+        extra = {"algo": cfg["algo"], "seed": seed, "env_steps": int(np.asarray(ts.env_steps)[i]),
+                 "eval_return": per_seed[i]["eval_return"]}
+        policy_file.save(run_dir / f"policy_seed{seed}.npz", params, spec, extra)
+        if i == 0:
+            policy_file.save(run_dir / policy_file.POLICY_FILENAME, params, spec, extra)
+
+    reward_curve_png(rows, run_dir / "reward_curve.png", f"{cfg['algo']} (N={cfg['n_critics']}), seeds {seeds}")
+    keys = list(per_seed[0])
+    summary = {
+        "algo": cfg["algo"], "n_critics": cfg["n_critics"], "seeds": seeds,
+        "env_steps": int(np.asarray(ts.env_steps)[0]), "wall_clock_s": wall_time,
+        **{k: float(np.mean([p[k] for p in per_seed])) for k in keys},
+        **{f"{k}_std": float(np.std([p[k] for p in per_seed])) for k in keys},
+        "per_seed": per_seed, "run_dir": str(run_dir),
+    }
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(format_summary(summary))
+    return summary
+
+
+def format_summary(s: dict[str, Any]) -> str:
+    def pm(k, fmt):
+        return f"{format(s[k], fmt)} +- {format(s[k + '_std'], fmt)}"
+
+    return "\n".join([
+        f"== {s['algo']} (N={s['n_critics']}), {len(s['seeds'])} seed(s), {s['env_steps']:,} env steps, "
+        f"{s['wall_clock_s']:.1f} s wall clock ==",
+        f"final eval return      {pm('eval_return', '.1f')}   (episode length {pm('eval_length', '.0f')})",
+        f"COM height band        {pm('eval_com_band', '.3f')} m   (mean height {pm('eval_com_mean', '.3f')} m)",
+        f"lateral y deviation    {pm('eval_y_deviation', '.3f')} m",
+        f"forward distance       {pm('eval_forward_distance', '.2f')} m",
+        f"run directory          {s['run_dir']}  (policy.npz, reward_curve.png, metrics.csv)",
+    ])
+
+
+class _progress:
+    """tqdm bar over env steps with steps/s, ETA and the latest evaluation return."""
+
+    def __init__(self, enabled: bool, total: int, start: int):
+        from tqdm import tqdm
+
+        self.bar = tqdm(total=total, initial=start, unit="step", unit_scale=True, dynamic_ncols=True,
+                        disable=not enabled, desc="training")
+        self.last = start
+
+    def update(self, env_steps: int, sps: float, eval_return: float, train_return: float) -> None:
+        self.bar.update(env_steps - self.last)
+        self.last = env_steps
+        self.bar.set_postfix_str(f"{sps:,.0f} steps/s, eval {eval_return:.1f}, train ep {train_return:.1f}")
+
+    def close(self) -> None:
+        self.bar.close()

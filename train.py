@@ -1,0 +1,108 @@
+#!/usr/bin/env python
+"""Train a Laikago gait with RE-TD3 on thousands of batched MJX envs.
+
+    python train.py --num-envs 512                       # RE-TD3, N=4, 1M env steps
+    python train.py --preset paper --seeds 0 1 2         # Table 3 literally: one env, batch 256
+    python train.py --resume runs/retd3_20261213-120000  # continue a killed run
+
+Writes a run directory (see retd3_jax/runner.py): config.json, metrics.csv, tb/, checkpoints/,
+policy.npz (for validate_pybullet.py), final_eval.npz, reward_curve.png, summary.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def _integer(text: str, minimum: int) -> int:
+    try:
+        value = float(text)  # accepts 1e6
+    except ValueError:
+        value = float("nan")
+    if not value.is_integer() or value < minimum:
+        raise argparse.ArgumentTypeError(f"expected an integer >= {minimum}, got {text!r}")
+    return int(value)
+
+
+def json_dict(text: str) -> dict:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise argparse.ArgumentTypeError(f"not valid JSON ({e}): {text!r}")
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}")
+    return value
+
+
+def positive_int(text: str) -> int:
+    return _integer(text, 1)
+
+
+def non_negative_int(text: str) -> int:
+    return _integer(text, 0)
+
+
+def parser() -> argparse.ArgumentParser:
+    from retd3_jax.agents.off_policy import ALGORITHMS
+
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--algo", choices=sorted(ALGORITHMS), default=None, help="algorithm (default retd3)")
+    p.add_argument("--n-critics", type=int, default=None, help="critics in the ensemble, N >= 2 (default 4; td3: 2)")
+    p.add_argument("--num-envs", type=positive_int, default=None, help="parallel envs per seed (default 512; paper preset 1)")
+    p.add_argument("--total-steps", type=positive_int, default=None,
+                   help="env steps (transitions) per seed, rounded up to whole reports (default 1e6)")
+    p.add_argument("--seeds", type=int, nargs="+", default=None, help="seeds trained side by side in one jit (default 0)")
+    p.add_argument("--preset", choices=["parallel", "paper"], default=None,
+                   help="parallel (default): batch and updates scaled to --num-envs; paper: Table 3 literally")
+    p.add_argument("--logdir", type=Path, default=Path("runs"), help="parent folder of run directories (default runs/)")
+    p.add_argument("--run-name", default=None, help="run directory name (default <algo>_<date>-<time>)")
+    p.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR",
+                   help="continue the run in RUN_DIR from its last checkpoint (its saved config is used)")
+    p.add_argument("--eval-every", type=positive_int, default=None, help="env steps between evaluations (default 1e5)")
+    p.add_argument("--eval-episodes", type=positive_int, default=None, help="deterministic episodes per evaluation and seed (default 4)")
+    p.add_argument("--checkpoint-every", type=positive_int, default=None, help="env steps between checkpoints (default 2e5)")
+    p.add_argument("--save-buffer", action="store_true", default=None, help="include the replay buffer in checkpoints")
+    p.add_argument("--batch-size", type=positive_int, default=None, help="gradient batch (default: preset)")
+    p.add_argument("--updates-per-step", type=positive_int, default=None, help="gradient updates per batched env step (default: preset)")
+    p.add_argument("--learning-starts", type=non_negative_int, default=None, help="random-action env steps before learning (default 1e4)")
+    p.add_argument("--buffer-size", type=positive_int, default=None, help="replay capacity in transitions (default 1e6)")
+    p.add_argument("--steps-per-chunk", type=positive_int, default=None, help="batched env steps per compiled chunk (default: derived)")
+    p.add_argument("--hidden", type=positive_int, nargs="+", default=None, help="hidden layer sizes (default 256 256)")
+    p.add_argument("--env-config", type=json_dict, default=None, dest="env", metavar="JSON",
+                   help='LaikagoWalk config overrides, e.g. \'{"episode_length": 300, "reward": {"velocity_scale": 250}}\'')
+    p.add_argument("--no-progress", dest="progress", action="store_false", default=None, help="no progress bar")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    overrides = {k: v for k, v in vars(args).items() if k not in ("logdir", "run_name", "resume")}
+
+    from retd3_jax import runner
+
+    try:
+        if args.resume is not None:
+            run_dir = args.resume
+            cfg = runner.load_run_config(run_dir, overrides)
+        else:
+            cfg = runner.resolve_config(overrides)
+            name = args.run_name or f"{cfg['algo']}_{time.strftime('%Y%m%d-%H%M%S')}"
+            run_dir = args.logdir / name
+    except (ValueError, KeyError, TypeError, runner.RunError) as e:
+        print(f"train.py: error: {e.args[0] if isinstance(e, KeyError) else e}", file=sys.stderr)
+        return 2
+    print(f"run directory: {run_dir}")
+    try:
+        summary = runner.run(cfg, run_dir, resume=args.resume is not None)
+    except runner.RunError as e:
+        print(f"train.py: error: {e}", file=sys.stderr)
+        return 2
+    return 0 if not summary.get("stopped") else 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())
