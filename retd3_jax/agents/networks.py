@@ -1,0 +1,137 @@
+"""Actor and critic networks (Flax linen).
+
+Layers are named (`hidden_i`, `out`) rather than left to Flax's `Dense_i` so
+that parameter trees are stable across refactors and so `Actor.from_params`
+can rebuild the module from nothing but its parameters.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Sequence
+
+import flax.linen as nn
+import jax
+import jax.numpy as jnp
+
+# Bounds on the Gaussian's log standard deviation: below -5 the policy is
+# effectively deterministic and its log-prob explodes; above 2 the tanh squash
+# saturates and the gradient vanishes.
+LOG_STD_MIN = -5.0
+LOG_STD_MAX = 2.0
+
+
+class MLP(nn.Module):
+    """ReLU hidden layers, linear output."""
+
+    out_dim: int
+    hidden: Sequence[int] = (256, 256)
+
+    @nn.compact
+    def __call__(self, x: jax.Array) -> jax.Array:
+        for i, width in enumerate(self.hidden):
+            x = nn.relu(nn.Dense(width, name=f"hidden_{i}")(x))
+        return nn.Dense(self.out_dim, name="out")(x)
+
+
+class Actor(nn.Module):
+    """Deterministic policy obs -> action in [-1, 1]^act_dim (tanh output)."""
+
+    act_dim: int
+    hidden: Sequence[int] = (256, 256)
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> jax.Array:
+        return jnp.tanh(MLP(self.act_dim, tuple(self.hidden), name="mlp")(obs))
+
+    @staticmethod
+    def from_params(params: Any) -> "Actor":
+        """The Actor whose parameter tree is `params` (shapes are static, so this is jit-safe).
+
+        Lets `act(actor_params, ...)` and `evaluate(...)` take bare parameters
+        without also threading the architecture through every call site.
+        """
+        mlp = params["params"]["mlp"]
+        n_hidden = sum(1 for name in mlp if name.startswith("hidden_"))
+        hidden = tuple(int(mlp[f"hidden_{i}"]["kernel"].shape[-1]) for i in range(n_hidden))
+        return Actor(act_dim=int(mlp["out"]["kernel"].shape[-1]), hidden=hidden)
+
+
+class Critic(nn.Module):
+    """Q(s, a): concat(obs, act) -> MLP -> scalar, returned with shape (batch,)."""
+
+    hidden: Sequence[int] = (256, 256)
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, act: jax.Array) -> jax.Array:
+        x = jnp.concatenate([obs, act], axis=-1)
+        return MLP(1, tuple(self.hidden), name="mlp")(x)[..., 0]
+
+
+class CriticEnsemble(nn.Module):
+    """N independent critics as ONE vmapped module: returns Q of shape (n, batch).
+
+    Parameters carry a leading member axis of size n (each member initialised
+    from its own rng split), and every member sees the same (obs, act), so the
+    whole ensemble is a handful of batched matmuls instead of n separate ones.
+    """
+
+    n: int
+    hidden: Sequence[int] = (256, 256)
+
+    @nn.compact
+    def __call__(self, obs: jax.Array, act: jax.Array) -> jax.Array:
+        members = nn.vmap(
+            Critic,
+            variable_axes={"params": 0},
+            split_rngs={"params": True},
+            in_axes=None,
+            out_axes=0,
+            axis_size=self.n,
+        )
+        return members(tuple(self.hidden), name="members")(obs, act)
+
+
+class SquashedGaussianActor(nn.Module):
+    """SAC policy: a = tanh(u), u ~ N(mean(s), exp(log_std(s))).
+
+    `__call__` returns the pre-squash (mean, log_std); use `sample` for an
+    action with its log-probability and `deterministic` for evaluation.
+    """
+
+    act_dim: int
+    hidden: Sequence[int] = (256, 256)
+
+    @nn.compact
+    def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
+        out = MLP(2 * self.act_dim, tuple(self.hidden), name="mlp")(obs)
+        mean, log_std = jnp.split(out, 2, axis=-1)
+        return mean, jnp.clip(log_std, LOG_STD_MIN, LOG_STD_MAX)
+
+    def sample(self, obs: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """Reparameterised action in (-1, 1) and its log-density log pi(a|s), shape (batch,)."""
+        mean, log_std = self(obs)
+        u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape, mean.dtype)
+        return jnp.tanh(u), squashed_gaussian_log_prob(u, mean, log_std)
+
+    def deterministic(self, obs: jax.Array) -> jax.Array:
+        mean, _ = self(obs)
+        return jnp.tanh(mean)
+
+
+def squashed_gaussian_log_prob(u: jax.Array, mean: jax.Array, log_std: jax.Array) -> jax.Array:
+    """log density of a = tanh(u), summed over the last axis.
+
+    Change of variables: log pi(a) = log N(u; mean, std) - sum log(1 - tanh(u)^2).
+    The correction is written as 2 (log 2 - u - softplus(-2u)), which equals
+    log(1 - tanh(u)^2) exactly but stays finite where tanh(u) rounds to +-1.
+    """
+    z = (u - mean) * jnp.exp(-log_std)
+    gaussian = -0.5 * z**2 - log_std - 0.5 * jnp.log(2.0 * jnp.pi)
+    log_det = 2.0 * (jnp.log(2.0) - u - jax.nn.softplus(-2.0 * u))
+    return jnp.sum(gaussian - log_det, axis=-1)
+
+
+def critic_member(ensemble_params: Any, i: int) -> Any:
+    """Parameters of member i of a CriticEnsemble, usable with `Critic(hidden).apply`."""
+    members = ensemble_params["params"]["members"]
+    return {"params": jax.tree.map(lambda p: p[i], members)}

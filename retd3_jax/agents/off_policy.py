@@ -1,0 +1,283 @@
+"""One off-policy actor-critic core for TD3 and RE-TD3 (DDPG and SAC slot in the same way).
+
+An algorithm is exactly two pure functions (see `ALGORITHMS` at the bottom):
+
+    target(nets, state, batch, key) -> y, shape (B,)     what EVERY critic regresses on
+    actor_loss(actor_params, nets, state, batch, key) -> scalar to minimise
+
+Everything else is shared by all algorithms and lives in `update`: each of the
+N critics regresses on the same y (loss = sum over critics of the batch-mean
+squared error), the actor and all targets are updated every `policy_delay`
+critic updates (TD3's delayed policy update), targets by polyak averaging with
+`tau`, optimisers are Adam.
+
+How RE-TD3 (Randomized Ensemble TD3) differs from TD3, in full:
+
+    target      TD3:    min(Q'_0, Q'_1)                    of the 2 critics
+                RE-TD3: min(Q'_a, Q'_b), {a, b} a uniformly random pair of
+                        DISTINCT target critics among N, redrawn every update
+    actor loss  TD3:    -Q_0(s, pi(s))                     (Fujimoto et al.: critic 1 only)
+                RE-TD3: -mean_i Q_i(s, pi(s)) over all N   (the paper's choice)
+
+Both use TD3's target policy smoothing, pi'(s') + clip(N(0, sigma), -c, c)
+clipped to [-1, 1]. With N = 2 the random pair is always {0, 1}, so RE-TD3's
+target is TD3's exactly; only the actor loss differs (mean of both critics vs
+the first).
+
+Adding an algorithm later (baselines):
+  DDPG: n_critics=1, policy_delay=1, target from members [0] with no
+        smoothing noise, actor loss -Q_0.
+  SAC:  a `SquashedGaussianActor` in `make_networks`, target
+        min Q'(s', a') - alpha log pi(a'|s') with a' ~ pi(s'), actor loss
+        alpha log pi(a|s) - min Q(s, a), policy_delay=1; a learned alpha needs
+        one more parameter/optimiser pair in `AgentState`.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from typing import Any, Callable, NamedTuple
+
+import jax
+import jax.numpy as jnp
+import optax
+from flax import struct
+
+from retd3_jax.agents.networks import Actor, CriticEnsemble
+from retd3_jax.agents.replay import Transition
+
+
+@dataclasses.dataclass(frozen=True)
+class AgentConfig:
+    """Defaults are the paper's Table 3. Frozen (hashable) because it is static under jit."""
+
+    algo: str = "retd3"
+    n_critics: int = 4
+    critic_lr: float = 3e-3
+    actor_lr: float = 3e-4
+    gamma: float = 0.99
+    tau: float = 0.005
+    batch_size: int = 256
+    buffer_capacity: int = 1_000_000
+    policy_delay: int = 2  # critic updates per actor (and target) update
+    target_noise: float = 0.2  # sigma of the target policy smoothing noise
+    target_noise_clip: float = 0.5  # c
+    exploration_noise: float = 0.1  # std of the Gaussian added to pi(s) when acting
+    hidden: tuple[int, ...] = (256, 256)
+
+    def __post_init__(self):
+        object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
+        if self.algo not in ALGORITHMS:
+            raise ValueError(f"unknown algo {self.algo!r}; known: {sorted(ALGORITHMS)}")
+        if self.algo == "td3" and self.n_critics != 2:
+            raise ValueError(f"td3 uses exactly 2 critics, got n_critics={self.n_critics}")
+        if self.algo == "retd3" and self.n_critics < 2:
+            raise ValueError(f"retd3 needs n_critics >= 2 to draw a pair, got {self.n_critics}")
+        if self.policy_delay < 1:
+            raise ValueError(f"policy_delay must be >= 1, got {self.policy_delay}")
+        if self.batch_size < 1:
+            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
+        if self.buffer_capacity < self.batch_size:
+            raise ValueError(f"buffer_capacity {self.buffer_capacity} < batch_size {self.batch_size}")
+        if not 0.0 < self.tau <= 1.0:
+            raise ValueError(f"tau must be in (0, 1], got {self.tau}")
+        if not 0.0 <= self.gamma <= 1.0:
+            raise ValueError(f"gamma must be in [0, 1], got {self.gamma}")
+        if min(self.target_noise, self.target_noise_clip, self.exploration_noise) < 0:
+            raise ValueError("noise scales must be non-negative")
+        if not self.hidden or min(self.hidden) < 1:
+            raise ValueError(f"hidden sizes must be positive, got {self.hidden}")
+
+
+class Networks(NamedTuple):
+    actor: Actor
+    critics: CriticEnsemble
+
+
+def make_networks(config: AgentConfig, act_dim: int) -> Networks:
+    return Networks(
+        actor=Actor(act_dim=act_dim, hidden=config.hidden),
+        critics=CriticEnsemble(n=config.n_critics, hidden=config.hidden),
+    )
+
+
+def _optimizers(config: AgentConfig) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:
+    return optax.adam(config.actor_lr), optax.adam(config.critic_lr)
+
+
+@struct.dataclass
+class AgentState:
+    actor_params: Any
+    critic_params: Any  # one tree, every leaf with a leading axis of n_critics
+    target_actor_params: Any
+    target_critic_params: Any
+    actor_opt_state: Any
+    critic_opt_state: Any
+    step: jax.Array  # int32: critic updates done so far
+    rng: jax.Array
+    config: AgentConfig = struct.field(pytree_node=False)
+    act_dim: int = struct.field(pytree_node=False)
+
+
+def init_agent(key: jax.Array, obs_dim: int, act_dim: int, config: AgentConfig) -> AgentState:
+    actor_key, critic_key, rng = jax.random.split(key, 3)
+    nets = make_networks(config, act_dim)
+    obs, act = jnp.zeros((1, obs_dim)), jnp.zeros((1, act_dim))
+    actor_params = nets.actor.init(actor_key, obs)
+    critic_params = nets.critics.init(critic_key, obs, act)
+    actor_tx, critic_tx = _optimizers(config)
+    return AgentState(
+        actor_params=actor_params,
+        critic_params=critic_params,
+        # Copies, not aliases: the train state is donated, and one buffer may not be donated twice.
+        target_actor_params=jax.tree.map(jnp.copy, actor_params),
+        target_critic_params=jax.tree.map(jnp.copy, critic_params),
+        actor_opt_state=actor_tx.init(actor_params),
+        critic_opt_state=critic_tx.init(critic_params),
+        step=jnp.zeros((), jnp.int32),
+        rng=rng,
+        config=config,
+        act_dim=act_dim,
+    )
+
+
+def act_deterministic(actor_params: Any, obs: jax.Array) -> jax.Array:
+    return Actor.from_params(actor_params).apply(actor_params, obs)
+
+
+def act(actor_params: Any, obs: jax.Array, key: jax.Array, noise_std: float | jax.Array) -> jax.Array:
+    """Exploration: pi(s) + N(0, noise_std), clipped back into the action box."""
+    a = act_deterministic(actor_params, obs)
+    return jnp.clip(a + noise_std * jax.random.normal(key, a.shape, a.dtype), -1.0, 1.0)
+
+
+def update(state: AgentState, batch: Transition) -> tuple[AgentState, dict[str, jax.Array]]:
+    """One critic update; plus, every `policy_delay`-th call, one actor update and the soft target update.
+
+    The update rng is split as (next rng, target key, actor key), and each
+    algorithm's target splits its key as (noise key, pair key): tests rely on
+    this layout to reproduce the noise and the pair an update drew.
+
+    Metrics: critic_loss (the optimised sum over critics), actor_loss (0 on
+    steps without an actor update), actor_updated (1.0 / 0.0, to average
+    actor_loss exactly), q_mean (over critics and batch, before the step) and
+    target_mean.
+    """
+    cfg = state.config
+    nets = make_networks(cfg, state.act_dim)
+    algo = ALGORITHMS[cfg.algo]
+    actor_tx, critic_tx = _optimizers(cfg)
+    rng, target_key, actor_key = jax.random.split(state.rng, 3)
+
+    # Built from the target networks outside the loss, so y is a constant for the critic gradient.
+    y = algo.target(nets, state, batch, target_key)
+
+    def critic_loss_fn(params):
+        q = nets.critics.apply(params, batch.obs, batch.action)  # (N, B)
+        return jnp.sum(jnp.mean((q - y) ** 2, axis=-1)), q
+
+    (critic_loss, q), grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(state.critic_params)
+    updates, critic_opt_state = critic_tx.update(grads, state.critic_opt_state, state.critic_params)
+    state = state.replace(
+        critic_params=optax.apply_updates(state.critic_params, updates),
+        critic_opt_state=critic_opt_state,
+        step=state.step + 1,
+        rng=rng,
+    )
+
+    # As in TD3, the actor sees the freshly updated critics.
+    def actor_and_targets(state):
+        loss, grads = jax.value_and_grad(algo.actor_loss)(state.actor_params, nets, state, batch, actor_key)
+        updates, actor_opt_state = actor_tx.update(grads, state.actor_opt_state, state.actor_params)
+        actor_params = optax.apply_updates(state.actor_params, updates)
+        return state.replace(
+            actor_params=actor_params,
+            actor_opt_state=actor_opt_state,
+            target_actor_params=optax.incremental_update(actor_params, state.target_actor_params, cfg.tau),
+            target_critic_params=optax.incremental_update(
+                state.critic_params, state.target_critic_params, cfg.tau
+            ),
+        ), loss
+
+    def critics_only(state):
+        return state, jnp.zeros((), jnp.float32)
+
+    actor_due = state.step % cfg.policy_delay == 0
+    state, actor_loss = jax.lax.cond(actor_due, actor_and_targets, critics_only, state)
+    metrics = {
+        "critic_loss": critic_loss,
+        "actor_loss": actor_loss,
+        "actor_updated": actor_due.astype(jnp.float32),
+        "q_mean": jnp.mean(q),
+        "target_mean": jnp.mean(y),
+    }
+    return state, metrics
+
+
+# --------------------------------------------------------------------------------------------
+# Algorithms: everything an algorithm decides is below this line.
+# --------------------------------------------------------------------------------------------
+
+
+def select_pair(key: jax.Array, n: int) -> jax.Array:
+    """Two distinct critic indices, uniform over all n-choose-2 pairs (int32, shape (2,))."""
+    return jax.random.choice(key, n, (2,), replace=False).astype(jnp.int32)
+
+
+def critics_subset(nets: Networks, params: Any, members: jax.Array, obs: jax.Array, act: jax.Array) -> jax.Array:
+    """Q of the chosen ensemble members only, shape (len(members), B), without evaluating the rest."""
+    chosen = jax.tree.map(lambda p: jnp.asarray(p)[members], params)  # asarray: params may be NumPy
+    return nets.critics.clone(n=members.shape[0]).apply(chosen, obs, act)
+
+
+def smoothed_target_action(nets: Networks, state: AgentState, next_obs: jax.Array, key: jax.Array) -> jax.Array:
+    """TD3's target policy smoothing: pi'(s') + clip(N(0, sigma), -c, c), clipped to [-1, 1]."""
+    cfg = state.config
+    a = nets.actor.apply(state.target_actor_params, next_obs)
+    noise = cfg.target_noise * jax.random.normal(key, a.shape, a.dtype)
+    noise = jnp.clip(noise, -cfg.target_noise_clip, cfg.target_noise_clip)
+    return jnp.clip(a + noise, -1.0, 1.0)
+
+
+def bellman(config: AgentConfig, batch: Transition, next_q: jax.Array) -> jax.Array:
+    """y = r + gamma (1 - terminated) Q'; truncated transitions keep bootstrapping."""
+    return batch.reward + config.gamma * (1.0 - batch.terminated) * next_q
+
+
+def _clipped_double_q_target(nets, state, batch, noise_key, members):
+    next_action = smoothed_target_action(nets, state, batch.next_obs, noise_key)
+    next_q = critics_subset(nets, state.target_critic_params, members, batch.next_obs, next_action)
+    return bellman(state.config, batch, jnp.min(next_q, axis=0))
+
+
+def td3_target(nets, state, batch, key):
+    noise_key, _ = jax.random.split(key)  # RE-TD3's key layout, so both draw the same noise
+    return _clipped_double_q_target(nets, state, batch, noise_key, jnp.array([0, 1], jnp.int32))
+
+
+def retd3_target(nets, state, batch, key):
+    noise_key, pair_key = jax.random.split(key)
+    pair = select_pair(pair_key, state.config.n_critics)
+    return _clipped_double_q_target(nets, state, batch, noise_key, pair)
+
+
+def td3_actor_loss(actor_params, nets, state, batch, key):
+    action = nets.actor.apply(actor_params, batch.obs)
+    q1 = critics_subset(nets, state.critic_params, jnp.array([0], jnp.int32), batch.obs, action)
+    return -jnp.mean(q1)
+
+
+def retd3_actor_loss(actor_params, nets, state, batch, key):
+    action = nets.actor.apply(actor_params, batch.obs)
+    return -jnp.mean(nets.critics.apply(state.critic_params, batch.obs, action))  # over critics and batch
+
+
+class Algorithm(NamedTuple):
+    target: Callable[..., jax.Array]
+    actor_loss: Callable[..., jax.Array]
+
+
+ALGORITHMS: dict[str, Algorithm] = {
+    "td3": Algorithm(target=td3_target, actor_loss=td3_actor_loss),
+    "retd3": Algorithm(target=retd3_target, actor_loss=retd3_actor_loss),
+}

@@ -1,0 +1,270 @@
+"""Massively parallel off-policy training: the whole loop is one jitted `lax.scan`.
+
+One iteration: act in all B envs, step them, insert the B transitions into the
+replay buffer, then run `updates_per_step` gradient updates. `train_chunk`
+scans `steps_per_chunk` iterations and returns chunk metrics; the host only
+logs between chunks. Everything is a pytree, so seeds are one `jax.vmap` away
+(`make_multi_seed`).
+
+The env must be wrapped by `retd3_jax.envs.wrappers.wrap_for_training` (see its
+contract): we bootstrap from info['final_obs'], never from the auto-reset obs,
+and stop bootstrapping only on termination, not on truncation. Actions are in
+[-1, 1]^act_dim; the env maps them to its actuators.
+
+Chunk metrics (scalars, NaN where a count is zero, e.g. before learning starts):
+  env_steps, updates, episodes          counters (episodes: ended within the chunk)
+  critic_loss, actor_loss, q_mean, target_mean
+                                        means over the chunk's updates (actor_loss over actor updates)
+  reward_per_step                       mean reward over all envs and steps of the chunk
+  episode_return, episode_length        means over the episodes that ended in the chunk
+  episode_sum/<m>                       mean over those episodes of the per-episode sum of state.metrics[m]
+  step/<m>                              mean over all envs and steps of state.metrics[m]
+All are accumulated as sums and counts inside the scan, so the means are exact.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import operator
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+from brax.envs.base import Env, State
+from flax import struct
+
+from retd3_jax.agents import replay
+from retd3_jax.agents.off_policy import AgentConfig, AgentState, act, act_deterministic, init_agent, update
+from retd3_jax.agents.replay import ReplayBuffer, Transition
+from retd3_jax.envs.wrappers import terminated
+
+
+@dataclasses.dataclass(frozen=True)
+class TrainConfig:
+    agent: AgentConfig = dataclasses.field(default_factory=AgentConfig)
+    num_envs: int = 256
+    # Env transitions (summed over all envs) taken with uniform random actions;
+    # learning starts once max(learning_starts, batch_size) transitions are stored.
+    learning_starts: int = 10_000
+    updates_per_step: int = 1  # gradient updates per batched env step (i.e. per num_envs transitions)
+    steps_per_chunk: int = 100  # batched env steps per train_chunk call
+
+    def __post_init__(self):
+        for name in ("num_envs", "updates_per_step", "steps_per_chunk"):
+            if getattr(self, name) < 1:
+                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
+        if self.learning_starts < 0:
+            raise ValueError(f"learning_starts must be >= 0, got {self.learning_starts}")
+        if self.num_envs > self.agent.buffer_capacity:
+            raise ValueError(f"num_envs {self.num_envs} exceeds buffer_capacity {self.agent.buffer_capacity}")
+
+
+@struct.dataclass
+class TrainState:
+    agent: AgentState
+    buffer: ReplayBuffer
+    env_state: State
+    env_steps: jax.Array  # int32 transitions collected over all envs (overflows past 2**31)
+    rng: jax.Array
+
+
+def _sizes(env: Env) -> tuple[int, int]:
+    obs_size = env.observation_size
+    try:
+        return operator.index(obs_size), operator.index(env.action_size)
+    except TypeError:
+        raise ValueError(f"need a flat observation vector, env has observation_size {obs_size!r}") from None
+
+
+def make_pure_train_fns(env: Env, config: TrainConfig) -> tuple[Callable, Callable]:
+    """Un-jitted `init(key)` and `train_chunk(train_state)`, for composing with vmap / jit."""
+    obs_dim, act_dim = _sizes(env)
+    acfg = config.agent
+    learn_from = max(config.learning_starts, acfg.batch_size)
+
+    def init(key: jax.Array) -> TrainState:
+        agent_key, env_key, rng = jax.random.split(key, 3)
+        return TrainState(
+            agent=init_agent(agent_key, obs_dim, act_dim, acfg),
+            buffer=replay.init(acfg.buffer_capacity, obs_dim, act_dim),
+            env_state=env.reset(jax.random.split(env_key, config.num_envs)),
+            env_steps=jnp.zeros((), jnp.int32),
+            rng=rng,
+        )
+
+    def learn(agent: AgentState, buffer: ReplayBuffer, key: jax.Array):
+        def one_update(agent, key):
+            return update(agent, replay.sample(buffer, key, acfg.batch_size))
+
+        agent, m = jax.lax.scan(one_update, agent, jax.random.split(key, config.updates_per_step))
+        return agent, {
+            "updates": jnp.float32(config.updates_per_step),
+            "actor_updates": jnp.sum(m["actor_updated"]),
+            "critic_loss": jnp.sum(m["critic_loss"]),
+            "actor_loss": jnp.sum(m["actor_loss"] * m["actor_updated"]),
+            "q_mean": jnp.sum(m["q_mean"]),
+            "target_mean": jnp.sum(m["target_mean"]),
+        }
+
+    def no_learning(agent: AgentState, buffer: ReplayBuffer, key: jax.Array):
+        keys = ("updates", "actor_updates", "critic_loss", "actor_loss", "q_mean", "target_mean")
+        return agent, {k: jnp.zeros((), jnp.float32) for k in keys}
+
+    def iteration(ts: TrainState, _):
+        rng, noise_key, uniform_key, learn_key = jax.random.split(ts.rng, 4)
+        obs = ts.env_state.obs
+        explore = act(ts.agent.actor_params, obs, noise_key, acfg.exploration_noise)
+        uniform = jax.random.uniform(uniform_key, explore.shape, explore.dtype, -1.0, 1.0)
+        action = jnp.where(ts.env_steps < config.learning_starts, uniform, explore)
+
+        env_state = env.step(ts.env_state, action)
+        buffer = replay.insert(
+            ts.buffer,
+            Transition(
+                obs=obs,
+                action=action,
+                reward=env_state.reward,
+                next_obs=env_state.info["final_obs"],
+                terminated=terminated(env_state),
+            ),
+        )
+        env_steps = ts.env_steps + config.num_envs
+
+        agent, learn_sums = jax.lax.cond(
+            env_steps >= learn_from, learn, no_learning, ts.agent, buffer, learn_key
+        )
+
+        # Sums and counts, not means, so the chunk averages are exact. Brax's episode_metrics
+        # hold each episode's running sums; where episode_done they are that episode's totals.
+        ended = env_state.info["episode_done"]
+        sums = {
+            "reward": jnp.sum(env_state.reward),
+            "episodes": jnp.sum(ended),
+            **{f"episode/{k}": jnp.sum(jnp.where(ended, v, 0.0)) for k, v in env_state.info["episode_metrics"].items()},
+            **{f"step/{k}": jnp.mean(v) for k, v in env_state.metrics.items()},
+            **learn_sums,
+        }
+        return TrainState(agent, buffer, env_state, env_steps, rng), sums
+
+    def train_chunk(ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
+        ts, per_step = jax.lax.scan(iteration, ts, None, length=config.steps_per_chunk)
+        s = jax.tree.map(jnp.sum, per_step)
+
+        def ratio(num, den):
+            return jnp.where(den > 0, num / jnp.maximum(den, 1.0), jnp.nan)
+
+        metrics = {
+            "env_steps": ts.env_steps,
+            "reward_per_step": s["reward"] / (config.steps_per_chunk * config.num_envs),
+            "episodes": s["episodes"],
+            "updates": s["updates"],
+            "critic_loss": ratio(s["critic_loss"], s["updates"]),
+            "actor_loss": ratio(s["actor_loss"], s["actor_updates"]),
+            "q_mean": ratio(s["q_mean"], s["updates"]),
+            "target_mean": ratio(s["target_mean"], s["updates"]),
+            "episode_return": ratio(s["episode/sum_reward"], s["episodes"]),
+            "episode_length": ratio(s["episode/length"], s["episodes"]),
+        }
+        for k in per_step:
+            if k.startswith("episode/") and k not in ("episode/sum_reward", "episode/length"):
+                metrics[f"episode_sum/{k[len('episode/'):]}"] = ratio(s[k], s["episodes"])
+            elif k.startswith("step/"):  # mean over envs and steps of the env's per-step metrics
+                metrics[k] = s[k] / config.steps_per_chunk
+        return ts, metrics
+
+    return init, train_chunk
+
+
+def make_train_fns(env: Env, config: TrainConfig) -> tuple[Callable, Callable]:
+    """Jitted `init(key) -> TrainState` and `train_chunk(ts) -> (ts, metrics)`; ts is donated."""
+    init, train_chunk = make_pure_train_fns(env, config)
+    return jax.jit(init), jax.jit(train_chunk, donate_argnums=0)
+
+
+def make_multi_seed(env: Env, config: TrainConfig) -> tuple[Callable, Callable]:
+    """Like `make_train_fns`, vmapped over a leading seed axis: `init(keys)` with keys of shape (S, 2).
+
+    Every leaf of the TrainState, counters included, has the leading seed axis. Seeds run in
+    lockstep, so inside the chunk the two counters (env_steps, agent.step) are handed to
+    vmap unbatched: a batched lax.cond predicate would make vmap run both branches, i.e. an
+    actor update on every critic update and gradient updates during learning_starts.
+    """
+    init, train_chunk = make_pure_train_fns(env, config)
+
+    def shared_counters(ts: TrainState, env_steps, step) -> TrainState:
+        return ts.replace(env_steps=env_steps, agent=ts.agent.replace(step=step))
+
+    def multi_chunk(ts: TrainState):
+        n_seeds = ts.env_steps.shape[0]
+        axes = shared_counters(jax.tree.map(lambda _: 0, ts), None, None)
+        chunk = jax.vmap(train_chunk, in_axes=(axes,), out_axes=(axes, 0))
+        ts, metrics = chunk(shared_counters(ts, ts.env_steps[0], ts.agent.step[0]))
+        n = (n_seeds,)
+        return shared_counters(ts, jnp.broadcast_to(ts.env_steps, n), jnp.broadcast_to(ts.agent.step, n)), metrics
+
+    return jax.jit(jax.vmap(init)), jax.jit(multi_chunk, donate_argnums=0)
+
+
+# --------------------------------------------------------------------------------------------
+# Evaluation
+# --------------------------------------------------------------------------------------------
+
+
+@struct.dataclass
+class EvalResult:
+    """Arrays of shape (num_episodes,) or (num_episodes, episode_length).
+
+    After an episode terminates its state is frozen, so traces repeat the final
+    values; `alive` marks the steps that really happened.
+    """
+
+    returns: jax.Array
+    lengths: jax.Array
+    rewards: jax.Array
+    alive: jax.Array
+    metrics: dict[str, jax.Array]
+
+
+def make_evaluate(env: Env, num_episodes: int, episode_length: int) -> Callable[[Any, jax.Array], EvalResult]:
+    """Pure `evaluate(actor_params, key) -> EvalResult` of deterministic episodes.
+
+    Runs `env.unwrapped`: training wrappers would auto-reset mid-trace and
+    truncate on their own clock; here the time limit is `episode_length`.
+    """
+    if num_episodes < 1 or episode_length < 1:
+        raise ValueError(f"need num_episodes, episode_length >= 1, got {num_episodes}, {episode_length}")
+    base = env.unwrapped
+
+    def episode(actor_params, key):
+        def step(carry, _):
+            state, running = carry
+            stepped = base.step(state, act_deterministic(actor_params, state.obs))
+            state = jax.tree.map(lambda new, old: jnp.where(running, new, old), stepped, state)
+            trace = (jnp.where(running, state.reward, 0.0), running, state.metrics)
+            return (state, running * (1.0 - state.done)), trace
+
+        state = base.reset(key)
+        _, (rewards, alive, metrics) = jax.lax.scan(
+            step, (state, jnp.ones((), jnp.float32)), None, length=episode_length
+        )
+        return EvalResult(jnp.sum(rewards), jnp.sum(alive), rewards, alive, metrics)
+
+    def evaluate(actor_params, key):
+        return jax.vmap(episode, in_axes=(None, 0))(actor_params, jax.random.split(key, num_episodes))
+
+    return evaluate
+
+
+@functools.lru_cache(maxsize=16)
+def _jitted_evaluate(base_env: Env, num_episodes: int, episode_length: int):
+    return jax.jit(make_evaluate(base_env, num_episodes, episode_length))
+
+
+def evaluate(env: Env, actor_params: Any, key: jax.Array, num_episodes: int, episode_length: int) -> EvalResult:
+    """Deterministic episodes of env, wrapped or not (see `make_evaluate`).
+
+    Compiled once per (env.unwrapped, num_episodes, episode_length), so a wrapped training env
+    and its base env share the compilation.
+    """
+    return _jitted_evaluate(env.unwrapped, num_episodes, episode_length)(actor_params, key)

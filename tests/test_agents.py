@@ -1,0 +1,399 @@
+import functools
+import itertools
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from retd3_jax.agents import networks, off_policy
+from retd3_jax.agents.off_policy import AgentConfig, act, act_deterministic, init_agent, update
+from retd3_jax.agents.replay import Transition
+
+OBS, ACT, B = 3, 2, 64
+SMALL = dict(hidden=(16, 16), batch_size=B, buffer_capacity=1000)
+
+
+# ---- NumPy reference networks -------------------------------------------------------------
+
+
+def np_mlp(mlp, x):
+    x = np.asarray(x, np.float64)
+    n_hidden = sum(1 for k in mlp if k.startswith("hidden_"))
+    for i in range(n_hidden):
+        x = np.maximum(x @ mlp[f"hidden_{i}"]["kernel"] + mlp[f"hidden_{i}"]["bias"], 0)
+    return x @ mlp["out"]["kernel"] + mlp["out"]["bias"]
+
+
+def np_actor(params, obs):
+    return np.tanh(np_mlp(jax.device_get(params)["params"]["mlp"], obs))
+
+
+def np_critics(params, obs, act):
+    """(N, B) by an explicit loop over members: the reference the vmapped ensemble must match."""
+    members = jax.device_get(params)["params"]["members"]["mlp"]
+    n = members["out"]["bias"].shape[0]
+    x = np.concatenate([np.asarray(obs), np.asarray(act)], axis=-1)
+    return np.stack([np_mlp(jax.tree.map(lambda p: p[i], members), x)[:, 0] for i in range(n)])
+
+
+def np_target_all_pairs(state, batch, noise):
+    """{(i, j): y} for every pair of target critics, given the smoothing noise actually drawn."""
+    cfg = state.config
+    noise = np.clip(cfg.target_noise * np.asarray(noise), -cfg.target_noise_clip, cfg.target_noise_clip)
+    a = np.clip(np_actor(state.target_actor_params, batch.next_obs) + noise, -1, 1)
+    q = np_critics(state.target_critic_params, np.asarray(batch.next_obs), a)
+    r, d = np.asarray(batch.reward), np.asarray(batch.terminated)
+    n = q.shape[0]
+    return {(i, j): r + cfg.gamma * (1 - d) * np.minimum(q[i], q[j]) for i, j in itertools.combinations(range(n), 2)}
+
+
+# ---- fixtures -----------------------------------------------------------------------------
+# XLA compilation dominates test time on CPU, so inputs come from NumPy and every jitted
+# function is compiled for as few distinct configs as possible.
+
+
+def make_batch(seed, b=B):
+    rng = np.random.default_rng(seed)
+    return Transition(
+        obs=rng.standard_normal((b, OBS)).astype(np.float32),
+        action=rng.uniform(-1, 1, (b, ACT)).astype(np.float32),
+        reward=rng.standard_normal(b).astype(np.float32),
+        next_obs=rng.standard_normal((b, OBS)).astype(np.float32),
+        terminated=(rng.uniform(size=b) < 0.3).astype(np.float32),
+    )
+
+
+_jit_update = jax.jit(update)
+
+
+@functools.lru_cache(maxsize=None)
+def _initial_state(seed):
+    """An AgentState with 4 critics, structure from `init_agent` itself, values from NumPy.
+
+    Skips compiling Flax's random initialisers (seconds on CPU); `init_agent` proper runs,
+    compiled, in test_training. Other ensemble sizes slice this one's members.
+    """
+    shapes = jax.eval_shape(lambda k: init_agent(k, OBS, ACT, AgentConfig(**SMALL, n_critics=4)), jax.random.PRNGKey(0))
+    rng = np.random.default_rng(seed)
+
+    def draw(s):  # ~ lecun-normal kernels (fan-in is the second-last axis), small random biases
+        fan_in = s.shape[-2] if len(s.shape) > 1 else 10
+        return (rng.standard_normal(s.shape) / np.sqrt(fan_in)).astype(s.dtype)
+
+    def params(tree):
+        return jax.tree.map(draw, tree)
+
+    def zeros(tree):
+        return jax.tree.map(lambda s: np.zeros(s.shape, s.dtype), tree)
+
+    return shapes.replace(
+        actor_params=params(shapes.actor_params),
+        critic_params=params(shapes.critic_params),
+        actor_opt_state=zeros(shapes.actor_opt_state),
+        critic_opt_state=zeros(shapes.critic_opt_state),
+        step=np.zeros((), np.int32),
+        rng=np.asarray(jax.random.PRNGKey(seed)),
+    )
+
+
+def make_state(n_critics=4, seed=0, **overrides):
+    """An agent (NumPy leaves) whose targets differ from its online nets, so target use is observable."""
+    state = _initial_state(seed)
+    rng = np.random.default_rng(seed)
+
+    def members(tree):  # first n_critics members; Adam's scalar step count has no member axis
+        return jax.tree.map(lambda p: p[:n_critics] if p.ndim else p, tree)
+
+    def perturb(tree):
+        return jax.tree.map(lambda p: (p + 0.05 * rng.standard_normal(p.shape)).astype(p.dtype), tree)
+
+    critics = members(state.critic_params)
+    return state.replace(
+        critic_params=critics,
+        critic_opt_state=members(state.critic_opt_state),
+        target_actor_params=perturb(state.actor_params),
+        target_critic_params=perturb(critics),
+        config=AgentConfig(**{**SMALL, "n_critics": n_critics, **overrides}),
+    )
+
+
+def tree_allclose(a, b, **kw):
+    for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)):
+        np.testing.assert_allclose(np.asarray(x), np.asarray(y), **kw)
+
+
+def tree_equal(a, b):
+    return all(np.array_equal(x, y) for x, y in zip(jax.tree.leaves(a), jax.tree.leaves(b)))
+
+
+# ---- networks -----------------------------------------------------------------------------
+
+
+def test_actor_bounded_matches_reference_and_rebuilds_from_params():
+    params = make_state().actor_params
+    obs = 10.0 * np.random.default_rng(1).standard_normal((128, OBS)).astype(np.float32)
+    a = np.asarray(jax.jit(networks.Actor(act_dim=ACT, hidden=SMALL["hidden"]).apply)(params, obs))
+    assert a.shape == (128, ACT)
+    assert np.abs(a).max() <= 1.0 and np.abs(a).max() > 0.9  # saturates, never exceeds
+    np.testing.assert_allclose(a, np_actor(params, obs), rtol=1e-5, atol=1e-5)
+    rebuilt = networks.Actor.from_params(params)
+    assert rebuilt.act_dim == ACT and tuple(rebuilt.hidden) == SMALL["hidden"]
+    shapes = {"hidden_0": (5, 32), "hidden_1": (32, 16), "hidden_2": (16, 8), "out": (8, 3)}
+    fake = {"params": {"mlp": {k: {"kernel": np.zeros(s), "bias": np.zeros(s[1])} for k, s in shapes.items()}}}
+    rebuilt = networks.Actor.from_params(fake)
+    assert rebuilt.act_dim == 3 and tuple(rebuilt.hidden) == (32, 16, 8)
+
+
+def test_critic_ensemble_is_one_vmapped_module_matching_per_member_reference():
+    params = make_state(n_critics=4).critic_params
+    assert params["params"]["members"]["mlp"]["hidden_0"]["kernel"].shape == (4, OBS + ACT, SMALL["hidden"][0])
+    batch = make_batch(1)
+
+    @jax.jit
+    def run(params):
+        q = networks.CriticEnsemble(n=4, hidden=SMALL["hidden"]).apply(params, batch.obs, batch.action)
+        member = networks.critic_member(params, 3)
+        return q, networks.Critic(hidden=SMALL["hidden"]).apply(member, batch.obs, batch.action)
+
+    q, single = run(params)
+    assert q.shape == (4, B)
+    np.testing.assert_allclose(q, np_critics(params, batch.obs, batch.action), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(single, q[3], rtol=1e-5, atol=1e-6)
+
+
+def test_squashed_gaussian_log_prob_and_bounds():
+    actor = networks.SquashedGaussianActor(act_dim=ACT, hidden=(16,))
+    # Parameter structure from the module itself, values from NumPy (skips compiling a random init).
+    shapes = jax.eval_shape(actor.init, jax.random.PRNGKey(0), jnp.zeros((1, OBS)))
+    rng = np.random.default_rng(0)
+    params = jax.tree.map(lambda s: (rng.standard_normal(s.shape) / np.sqrt(s.shape[0])).astype(np.float32), shapes)
+    obs = np.random.default_rng(1).standard_normal((256, OBS)).astype(np.float32)
+    key = jax.random.PRNGKey(2)
+
+    @jax.jit
+    def run(params):
+        return (
+            actor.apply(params, obs, key, method=actor.sample),
+            actor.apply(params, obs),
+            actor.apply(params, 1e4 * obs),
+            actor.apply(params, obs, method=actor.deterministic),
+            jax.random.normal(key, (256, ACT)),
+        )
+
+    (a, logp), (mean, log_std), (_, log_std_big), deterministic, eps = jax.device_get(run(params))
+    assert a.shape == (256, ACT) and logp.shape == (256,)
+    assert np.abs(a).max() <= 1.0 and np.all(np.isfinite(logp))
+    # Change of variables by hand, in float64: log N(u) - sum log(1 - tanh(u)^2), u = mean + std * eps,
+    # with 1 - tanh(u)^2 = 1 / cosh(u)^2 so the reference stays finite where tanh(u) rounds to 1.
+    mean, log_std = mean.astype(np.float64), log_std.astype(np.float64)
+    u = mean + np.exp(log_std) * eps
+    np.testing.assert_allclose(a, np.tanh(u), rtol=1e-5, atol=1e-6)
+    log_normal = -0.5 * ((u - mean) / np.exp(log_std)) ** 2 - log_std - 0.5 * np.log(2 * np.pi)
+    log_cosh = np.logaddexp(u, -u) - np.log(2)
+    ref = np.sum(log_normal + 2 * log_cosh, axis=-1)
+    np.testing.assert_allclose(logp, ref, rtol=1e-4, atol=1e-3)
+    # log_std is clipped even for absurd inputs.
+    lo, hi = float(log_std_big.min()), float(log_std_big.max())
+    assert networks.LOG_STD_MIN <= lo and hi <= networks.LOG_STD_MAX
+    assert lo == networks.LOG_STD_MIN or hi == networks.LOG_STD_MAX
+    np.testing.assert_allclose(deterministic, np.tanh(mean), rtol=1e-5, atol=1e-6)
+
+
+def test_squashed_gaussian_density_integrates_to_one():
+    a = np.linspace(-1 + 1e-6, 1 - 1e-6, 200_001)
+    u = jnp.asarray(np.arctanh(a), jnp.float32)[:, None]
+    log_prob = jax.jit(networks.squashed_gaussian_log_prob)
+    for mean, log_std in [(0.0, 0.0), (1.5, -1.0), (-0.3, 0.8)]:
+        logp = log_prob(u, jnp.full_like(u, mean), jnp.full_like(u, log_std))
+        integral = np.trapezoid(np.exp(np.asarray(logp, np.float64)), a)
+        assert abs(integral - 1.0) < 1e-2, (mean, log_std, integral)
+
+
+# ---- config -------------------------------------------------------------------------------
+
+
+def test_config_defaults_are_table_3():
+    c = AgentConfig()
+    assert (c.algo, c.n_critics, c.critic_lr, c.actor_lr, c.gamma, c.tau) == ("retd3", 4, 3e-3, 3e-4, 0.99, 0.005)
+    assert (c.batch_size, c.buffer_capacity, c.policy_delay) == (256, 1_000_000, 2)
+    assert (c.target_noise, c.target_noise_clip, c.exploration_noise, c.hidden) == (0.2, 0.5, 0.1, (256, 256))
+
+
+@pytest.mark.parametrize(
+    "kwargs",
+    [
+        dict(algo="td3", n_critics=4),
+        dict(algo="retd3", n_critics=1),
+        dict(algo="nope"),
+        dict(buffer_capacity=100, batch_size=256),
+        dict(policy_delay=0),
+        dict(tau=0.0),
+        dict(target_noise=-0.1),
+        dict(hidden=()),
+    ],
+)
+def test_config_rejects_bad_values(kwargs):
+    with pytest.raises(ValueError):
+        AgentConfig(**kwargs)
+
+
+# ---- TD targets ---------------------------------------------------------------------------
+
+N_KEYS = 600
+
+
+@pytest.fixture(scope="module")
+def retd3_draws():
+    """RE-TD3 targets for N_KEYS keys, the NumPy reference for every pair, and the pair each key draws."""
+    state = make_state(n_critics=4, target_noise=1.0)  # large sigma so both clips are exercised
+    nets = off_policy.make_networks(state.config, ACT)
+    batch = make_batch(3)
+    keys = jax.random.split(jax.random.PRNGKey(5), N_KEYS)
+
+    @jax.jit
+    def draw(keys):
+        noise_key, pair_key = jax.vmap(jax.random.split, out_axes=1)(keys)  # the documented key layout
+        ys = jax.vmap(lambda k: off_policy.retd3_target(nets, state, batch, k))(keys)
+        noise = jax.vmap(lambda k: jax.random.normal(k, (B, ACT)))(noise_key)
+        pairs = jax.vmap(lambda k: off_policy.select_pair(k, 4))(pair_key)
+        return ys, noise, pairs
+
+    ys, noise, pairs = jax.device_get(draw(keys))
+    refs = [np_target_all_pairs(state, batch, noise[i]) for i in range(N_KEYS)]
+    online = state.replace(target_actor_params=state.actor_params, target_critic_params=state.critic_params)
+    online_refs = [np_target_all_pairs(online, batch, noise[i]) for i in range(5)]
+    return dict(ys=ys, refs=refs, pairs=pairs, online_refs=online_refs)
+
+
+def matching_pairs(y, refs):
+    return [pair for pair, ref in refs.items() if np.allclose(y, ref, rtol=1e-4, atol=1e-4)]
+
+
+def test_retd3_target_matches_numpy_for_the_drawn_pair(retd3_draws):
+    ys, refs, pairs = retd3_draws["ys"], retd3_draws["refs"], retd3_draws["pairs"]
+    for i in range(N_KEYS):
+        assert pairs[i][0] != pairs[i][1]
+        assert matching_pairs(ys[i], refs[i]) == [tuple(sorted(pairs[i].tolist()))], i
+    # Built from the target networks: the same formula on the online nets does not match.
+    for i, online_refs in enumerate(retd3_draws["online_refs"]):
+        assert matching_pairs(ys[i], online_refs) == []
+
+
+def test_retd3_pairs_cover_all_pairs_uniformly(retd3_draws):
+    counts = {pair: 0 for pair in itertools.combinations(range(4), 2)}
+    for y, refs in zip(retd3_draws["ys"], retd3_draws["refs"]):
+        (pair,) = matching_pairs(y, refs)
+        counts[pair] += 1
+    assert sum(counts.values()) == N_KEYS
+    # 100 expected per pair, binomial std ~9: 60..140 is > 4 sigma.
+    assert all(60 <= c <= 140 for c in counts.values()), counts
+
+
+def test_retd3_with_two_critics_has_exactly_td3_target():
+    state = make_state(n_critics=2)
+    td3_state = state.replace(config=AgentConfig(**{**SMALL, "algo": "td3", "n_critics": 2}))
+    nets = off_policy.make_networks(state.config, ACT)
+    batch = make_batch(6)
+    keys = jax.random.split(jax.random.PRNGKey(0), 8)
+
+    @jax.jit
+    def both(keys):
+        y_re = jax.vmap(lambda k: off_policy.retd3_target(nets, state, batch, k))(keys)
+        y_td3 = jax.vmap(lambda k: off_policy.td3_target(nets, td3_state, batch, k))(keys)
+        noise_key = jax.vmap(jax.random.split)(keys)[:, 0]
+        return y_re, y_td3, jax.vmap(lambda k: jax.random.normal(k, (B, ACT)))(noise_key)
+
+    y_re, y_td3, noise = jax.device_get(both(keys))
+    np.testing.assert_array_equal(y_re, y_td3)
+    for i in range(len(keys)):
+        ref = np_target_all_pairs(td3_state, batch, noise[i])[(0, 1)]
+        np.testing.assert_allclose(y_td3[i], ref, rtol=1e-4, atol=1e-4)
+
+
+# ---- update -------------------------------------------------------------------------------
+
+
+# One config for all update tests, so `update` compiles once per algorithm.
+UPDATE_CONFIG = dict(policy_delay=3, tau=0.1)
+
+
+@pytest.mark.parametrize("algo, n", [("retd3", 4), ("td3", 2)])
+def test_update_losses_and_soft_targets_against_numpy(algo, n):
+    state0 = make_state(n_critics=n, algo=algo, **UPDATE_CONFIG)
+    batch = make_batch(8)
+    state1, m = _jit_update(state0, batch)
+
+    # The update's documented key layout lets us rebuild the exact target it regressed on.
+    _, target_key, _ = jax.random.split(state0.rng, 3)
+    noise_key, pair_key = jax.random.split(target_key)
+    refs = np_target_all_pairs(state0, batch, jax.random.normal(noise_key, (B, ACT)))
+    pair = (0, 1) if algo == "td3" else tuple(sorted(np.asarray(off_policy.select_pair(pair_key, n)).tolist()))
+    y = refs[pair]
+    q = np_critics(state0.critic_params, batch.obs, batch.action)
+    np.testing.assert_allclose(m["target_mean"], y.mean(), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(m["q_mean"], q.mean(), rtol=1e-4, atol=1e-5)
+    # Every critic regresses on the same y; the loss sums the critics' batch-mean squared errors.
+    np.testing.assert_allclose(m["critic_loss"], np.sum(np.mean((q - y) ** 2, axis=-1)), rtol=1e-4)
+    assert int(state1.step) == 1 and not np.array_equal(state1.rng, state0.rng)
+
+    state2, _ = _jit_update(state1, batch)
+    state3, m = _jit_update(state2, batch)  # policy_delay = 3: the actor and targets move now
+    assert float(m["actor_updated"]) == 1.0
+    # Actor loss against the freshly updated critics: TD3 uses critic 0, RE-TD3 the mean of all N.
+    q_pi = np_critics(state3.critic_params, batch.obs, np_actor(state2.actor_params, batch.obs))
+    expected_actor_loss = -q_pi[0].mean() if algo == "td3" else -q_pi.mean()
+    np.testing.assert_allclose(m["actor_loss"], expected_actor_loss, rtol=1e-4, atol=1e-5)
+    # Polyak: target <- tau * online_new + (1 - tau) * target_old, for the actor and every critic.
+    for online, old, got in [
+        (state3.actor_params, state2.target_actor_params, state3.target_actor_params),
+        (state3.critic_params, state2.target_critic_params, state3.target_critic_params),
+    ]:
+        expected = jax.tree.map(lambda o, t: 0.1 * np.asarray(o) + 0.9 * np.asarray(t), online, old)
+        tree_allclose(got, expected, rtol=1e-5, atol=1e-6)
+
+
+def test_policy_delay_gates_actor_and_target_updates():
+    state = make_state(**UPDATE_CONFIG)
+    batch = make_batch(9)
+    pattern = []
+    for _ in range(6):
+        new, m = _jit_update(state, batch)
+        assert not tree_equal(new.critic_params, state.critic_params)  # critics learn every step
+        actor_moved = not tree_equal(new.actor_params, state.actor_params)
+        target_actor_moved = not tree_equal(new.target_actor_params, state.target_actor_params)
+        target_critics_moved = not tree_equal(new.target_critic_params, state.target_critic_params)
+        assert actor_moved == target_actor_moved == target_critics_moved == bool(m["actor_updated"])
+        if not actor_moved:
+            assert float(m["actor_loss"]) == 0.0
+        pattern.append(actor_moved)
+        state = new
+    assert pattern == [False, False, True, False, False, True]
+
+
+def test_critic_loss_decreases_on_fixed_batch():
+    state = make_state(**UPDATE_CONFIG)
+    # All terminal, so y = r: a fixed regression target whatever the target nets and noise do.
+    batch = make_batch(10).replace(terminated=np.ones(B, np.float32))
+    losses = []
+    for _ in range(300):
+        state, m = _jit_update(state, batch)
+        losses.append(float(m["critic_loss"]))
+    assert np.mean(losses[-20:]) < 0.1 * losses[0], (losses[0], losses[-20:])
+
+
+def test_act_bounds_noise_and_determinism():
+    params = make_state().actor_params
+    obs = np.random.default_rng(11).standard_normal((4096, OBS)).astype(np.float32)
+
+    @jax.jit
+    def run(key):
+        return act_deterministic(params, obs), [act(params, obs, key, s) for s in (0.0, 0.1, 10.0)]
+
+    det, (no_noise, noisy, saturated) = jax.device_get(run(jax.random.PRNGKey(0)))
+    np.testing.assert_allclose(det, np_actor(params, obs), rtol=1e-4, atol=1e-5)
+    np.testing.assert_allclose(no_noise, det, atol=1e-7)
+    assert np.abs(noisy).max() <= 1.0
+    inside = np.abs(det) < 0.5  # where clipping to [-1, 1] cannot bite at 5 sigma
+    assert abs((noisy - det)[inside].std() - 0.1) < 0.01
+    assert np.abs(saturated).max() == 1.0 and np.mean(np.abs(saturated) == 1.0) > 0.8

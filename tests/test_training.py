@@ -1,0 +1,205 @@
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from toy_envs import PointMass
+
+from retd3_jax.agents import AgentConfig
+from retd3_jax.envs.wrappers import wrap_for_training
+from retd3_jax.training import TrainConfig, evaluate, make_multi_seed, make_pure_train_fns, make_train_fns
+
+# Compiling init / train_chunk / evaluate dominates CPU time, so every test below shares one
+# training run (and one compilation of each function) wherever it can.
+EPISODE_LENGTH = 40
+NUM_EVAL = 128
+BASE_ENV = PointMass()
+POINT_MASS = wrap_for_training(BASE_ENV, EPISODE_LENGTH)
+CONFIG = TrainConfig(
+    agent=AgentConfig(hidden=(64, 64), batch_size=128, buffer_capacity=20_000, actor_lr=1e-3),
+    num_envs=32,
+    learning_starts=500,
+    updates_per_step=2,
+    steps_per_chunk=25,
+)
+NUM_CHUNKS = 8
+SNAPSHOT_CHUNK = 2  # the multi-seed test compares against the single-seed run after this many chunks
+
+
+@pytest.fixture(scope="module")
+def run():
+    init, train_chunk = make_train_fns(POINT_MASS, CONFIG)
+    ts = init(jax.random.PRNGKey(0))
+    initial_agent = jax.device_get(ts.agent)
+    history, snapshot = [], None
+    for i in range(NUM_CHUNKS):
+        ts, m = train_chunk(ts)  # ts is donated: only the returned state is valid
+        history.append(jax.device_get(m))
+        if i + 1 == SNAPSHOT_CHUNK:
+            snapshot = jax.device_get((ts.agent.actor_params, ts.agent.critic_params, ts.env_steps))
+    return dict(ts=ts, history=history, initial_agent=initial_agent, snapshot=snapshot)
+
+
+def by_env(buf, n_steps):
+    """Buffer fields as (num_envs, steps): the batched env inserts slot = step * num_envs + env."""
+    def split(x):
+        return np.swapaxes(np.asarray(x)[: n_steps * CONFIG.num_envs].reshape(n_steps, CONFIG.num_envs, -1), 0, 1)
+
+    return {k: split(getattr(buf, k)) for k in ("obs", "action", "reward", "next_obs", "terminated")}
+
+
+def test_training_improves_return_on_point_mass(run):
+    key = jax.random.PRNGKey(123)  # fresh start/goal pairs, not the training envs' fixed resets
+    before = evaluate(BASE_ENV, run["initial_agent"].actor_params, key, NUM_EVAL, EPISODE_LENGTH)
+    after = evaluate(POINT_MASS, run["ts"].agent.actor_params, key, NUM_EVAL, EPISODE_LENGTH)
+    # Untrained it drifts and rarely reaches the goal (return ~ 0); reaching it is worth ~ distance / 0.1 + 1.
+    assert float(after.returns.mean()) > float(before.returns.mean()) + 4.0, (before.returns, after.returns)
+    assert float(after.metrics["success"].max(axis=1).mean()) > 0.6
+    history = run["history"]
+    assert history[-1]["episode_return"] > history[0]["episode_return"]
+    assert np.isfinite(history[-1]["critic_loss"]) and np.isfinite(history[-1]["actor_loss"])
+
+
+def test_init_agent(run):
+    agent = run["initial_agent"]
+    kernels = agent.critic_params["params"]["members"]["mlp"]["hidden_0"]["kernel"]
+    assert kernels.shape == (CONFIG.agent.n_critics, 4 + 2, 64)
+    for i in range(1, CONFIG.agent.n_critics):  # each member from its own rng split
+        assert not np.allclose(kernels[0], kernels[i])
+    pairs = [(agent.actor_params, agent.target_actor_params), (agent.critic_params, agent.target_critic_params)]
+    for online, target in pairs:
+        for a, b in zip(jax.tree.leaves(online), jax.tree.leaves(target)):
+            np.testing.assert_array_equal(a, b)  # targets start as copies
+    assert int(agent.step) == 0
+    assert all(np.all(x == 0) for x in jax.tree.leaves(agent.critic_opt_state))
+
+
+def test_learning_schedule(run):
+    history = run["history"]
+    per_chunk = CONFIG.num_envs * CONFIG.steps_per_chunk
+    assert [int(m["env_steps"]) for m in history] == [per_chunk * (i + 1) for i in range(NUM_CHUNKS)]
+    # Uniform random actions and no updates until learning_starts transitions are stored:
+    # 500 / 32 envs -> updates from the 16th batched step on.
+    first_learning_step = -(-CONFIG.learning_starts // CONFIG.num_envs)
+    assert int(history[0]["updates"]) == (CONFIG.steps_per_chunk - first_learning_step + 1) * CONFIG.updates_per_step
+    assert all(int(m["updates"]) == CONFIG.steps_per_chunk * CONFIG.updates_per_step for m in history[1:])
+    buf = by_env(run["ts"].buffer, NUM_CHUNKS * CONFIG.steps_per_chunk)
+    random_phase = buf["action"][:, : first_learning_step - 1]
+    assert np.abs(random_phase).max() > 0.95 and abs(random_phase.mean()) < 0.1  # ~ U(-1, 1)
+    assert int(run["ts"].buffer.size) == NUM_CHUNKS * per_chunk
+
+
+def test_buffer_holds_true_transitions_across_resets(run):
+    """next_obs is the observation the step produced (info['final_obs']), also where the env auto-reset."""
+    steps = NUM_CHUNKS * CONFIG.steps_per_chunk
+    b = by_env(run["ts"].buffer, steps)
+    obs, act, next_obs, term = b["obs"], b["action"], b["next_obs"], b["terminated"][..., 0]
+    np.testing.assert_allclose(next_obs[..., :2], obs[..., :2] + 0.1 * act, atol=1e-5)  # PointMass dynamics
+    np.testing.assert_allclose(obs[..., :2] + obs[..., 2:], next_obs[..., :2] + next_obs[..., 2:], atol=1e-5)
+    # Terminated exactly where the goal was reached or the box was left; truncation does not count.
+    ended_by_env = (np.linalg.norm(next_obs[..., 2:], axis=-1) < 0.1) | (np.abs(next_obs[..., :2]) > 1.2).any(-1)
+    np.testing.assert_array_equal(term, ended_by_env.astype(np.float32))
+    assert 0 < term.sum() < term.size
+
+
+def test_episode_stats_are_exact(run):
+    """Rebuild every episode from the buffer and recompute each chunk's episode metrics."""
+    steps = NUM_CHUNKS * CONFIG.steps_per_chunk
+    b = by_env(run["ts"].buffer, steps)
+    returns = [[] for _ in range(NUM_CHUNKS)]
+    lengths = [[] for _ in range(NUM_CHUNKS)]
+    truncated = 0
+    for e in range(CONFIG.num_envs):
+        ret, length = 0.0, 0
+        for t in range(steps):
+            ret, length = ret + float(b["reward"][e, t, 0]), length + 1
+            ended = bool(b["terminated"][e, t, 0]) or length == EPISODE_LENGTH
+            if t + 1 < steps:  # auto-reset: the next step starts from the env's first observation
+                expected_next = b["obs"][e, 0] if ended else b["next_obs"][e, t]
+                np.testing.assert_allclose(b["obs"][e, t + 1], expected_next, atol=1e-6)
+            if ended:
+                truncated += not b["terminated"][e, t, 0]
+                returns[t // CONFIG.steps_per_chunk].append(ret)
+                lengths[t // CONFIG.steps_per_chunk].append(length)
+                ret, length = 0.0, 0
+    assert truncated > 0  # the time limit was exercised, not only terminations
+    for c, m in enumerate(run["history"]):
+        assert int(m["episodes"]) == len(returns[c])
+        np.testing.assert_allclose(m["episode_return"], np.mean(returns[c]), rtol=1e-4, atol=1e-4)
+        np.testing.assert_allclose(m["episode_length"], np.mean(lengths[c]), rtol=1e-6)
+        chunk_rewards = b["reward"][:, c * CONFIG.steps_per_chunk : (c + 1) * CONFIG.steps_per_chunk]
+        np.testing.assert_allclose(m["reward_per_step"], chunk_rewards.mean(), rtol=1e-4, atol=1e-6)
+        assert 0.0 <= m["episode_sum/success"] <= 1.0 and np.isfinite(m["step/distance"])
+
+
+def test_multi_seed_vmapped_run_matches_single_seed(run):
+    init, train_chunk = make_multi_seed(POINT_MASS, CONFIG)
+    ts = init(jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)]))
+    assert ts.buffer.obs.shape == (2, CONFIG.agent.buffer_capacity, 4)
+    for _ in range(SNAPSHOT_CHUNK):
+        ts, m = train_chunk(ts)
+    assert m["critic_loss"].shape == (2,) and np.all(np.isfinite(m["critic_loss"]))
+    actor, critic, env_steps = run["snapshot"]
+    np.testing.assert_array_equal(ts.env_steps, [env_steps, env_steps])  # counters keep their seed axis
+    assert ts.agent.step.shape == (2,) and ts.agent.step[0] == ts.agent.step[1] > 0
+    params = (ts.agent.actor_params, ts.agent.critic_params)
+    same_seed = jax.tree.leaves(jax.tree.map(lambda x: x[0], params))
+    other_seed = jax.tree.leaves(jax.tree.map(lambda x: x[1], params))
+    for got, want in zip(same_seed, jax.tree.leaves((actor, critic))):
+        np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
+    assert max(float(np.max(np.abs(a - b))) for a, b in zip(same_seed, other_seed)) > 1e-2
+
+
+def count_primitive(jaxpr, name):
+    """Occurrences of a primitive in a jaxpr, nested jaxprs (scan bodies, cond branches, jit) included."""
+    n = 0
+    for eqn in jaxpr.eqns:
+        n += eqn.primitive.name == name
+        for param in eqn.params.values():
+            for sub in param if isinstance(param, (list, tuple)) else [param]:
+                sub = getattr(sub, "jaxpr", sub)
+                if hasattr(sub, "eqns"):
+                    n += count_primitive(sub, name)
+    return n
+
+
+def test_multi_seed_keeps_real_branches():
+    """vmap turns a cond with a per-seed predicate into 'compute both, select': the shared counters avoid it."""
+    init, train_chunk = make_pure_train_fns(POINT_MASS, CONFIG)
+    keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)])
+    single = count_primitive(jax.make_jaxpr(train_chunk)(jax.eval_shape(init, keys[0])).jaxpr, "cond")
+    multi_init, multi_chunk = make_multi_seed(POINT_MASS, CONFIG)
+    multi = count_primitive(jax.make_jaxpr(multi_chunk)(jax.eval_shape(multi_init, keys)).jaxpr, "cond")
+    assert single == multi == 2  # learning has started?  actor update due?
+
+
+def test_evaluate_traces_are_deterministic_and_consistent(run):
+    actor = run["ts"].agent.actor_params
+    key = jax.random.PRNGKey(7)
+    res = jax.device_get(evaluate(POINT_MASS, actor, key, NUM_EVAL, EPISODE_LENGTH))
+    assert set(res.metrics) == {"distance", "success"}
+    assert res.metrics["distance"].shape == res.rewards.shape == res.alive.shape == (NUM_EVAL, EPISODE_LENGTH)
+    np.testing.assert_allclose(res.returns, (res.rewards * res.alive).sum(axis=1), rtol=1e-5, atol=1e-5)
+    np.testing.assert_array_equal(res.lengths, res.alive.sum(axis=1))
+    assert np.all(np.diff(res.alive, axis=1) <= 0)  # once over, an episode stays over
+    assert (res.lengths < EPISODE_LENGTH).any()
+    # An episode ends on the step that reaches the goal or leaves the box, and its trace then stays frozen.
+    for e in np.flatnonzero(res.lengths < EPISODE_LENGTH):
+        last = int(res.lengths[e]) - 1
+        dist = res.metrics["distance"][e]
+        assert res.metrics["success"][e, last] == 1.0 or dist[last] > 0.1
+        assert np.all(dist[last:] == dist[last])
+    # Wrapped or not, the same base env runs the same episodes; another key gives others.
+    np.testing.assert_array_equal(evaluate(BASE_ENV, actor, key, NUM_EVAL, EPISODE_LENGTH).returns, res.returns)
+    other = evaluate(POINT_MASS, actor, jax.random.PRNGKey(8), NUM_EVAL, EPISODE_LENGTH)
+    assert not np.allclose(other.returns, res.returns)
+
+
+def test_train_config_validation():
+    with pytest.raises(ValueError):
+        TrainConfig(num_envs=0)
+    with pytest.raises(ValueError):
+        TrainConfig(agent=AgentConfig(buffer_capacity=256), num_envs=512)
+    with pytest.raises(ValueError):
+        TrainConfig(learning_starts=-1)
+    with pytest.raises(ValueError):
+        TrainConfig(agent=AgentConfig(buffer_capacity=256, batch_size=512))

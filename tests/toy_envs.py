@@ -1,0 +1,67 @@
+"""A tiny pure-JAX env with the brax Env API, for fast CPU tests of the training loop.
+
+Its dynamic state lives in `pipeline_state` because brax's AutoResetWrapper
+restores only `pipeline_state` and `obs` on reset.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+from brax.envs.base import Env, State
+
+
+class PointMass(Env):
+    """Steer a point in the plane to a goal.
+
+    obs = (pos, goal - pos); action = velocity in [-1, 1]^dim, scaled by step_size.
+    Reward is progress towards the goal in units of one full step (so about +1
+    per step at best), +1 on reaching it. Terminates on success (within
+    goal_radius) or on leaving the box |pos| <= bound, the latter with -1.
+    """
+
+    def __init__(self, dim: int = 2, step_size: float = 0.1, goal_radius: float = 0.1, bound: float = 1.2):
+        self.dim, self.step_size, self.goal_radius, self.bound = dim, step_size, goal_radius, bound
+
+    def reset(self, rng: jax.Array) -> State:
+        pos_key, goal_key = jax.random.split(rng)
+        pos = jax.random.uniform(pos_key, (self.dim,), minval=-0.8, maxval=0.8)
+        goal = jax.random.uniform(goal_key, (self.dim,), minval=-0.8, maxval=0.8)
+        zero = jnp.zeros(())
+        return State(
+            pipeline_state={"pos": pos, "goal": goal},
+            obs=self._obs(pos, goal),
+            reward=zero,
+            done=zero,
+            metrics={"distance": jnp.linalg.norm(goal - pos), "success": zero},
+        )
+
+    def step(self, state: State, action: jax.Array) -> State:
+        pos, goal = state.pipeline_state["pos"], state.pipeline_state["goal"]
+        new_pos = pos + self.step_size * jnp.clip(action, -1.0, 1.0)
+        dist, new_dist = jnp.linalg.norm(goal - pos), jnp.linalg.norm(goal - new_pos)
+        success = (new_dist < self.goal_radius).astype(jnp.float32)
+        out = jnp.any(jnp.abs(new_pos) > self.bound).astype(jnp.float32)
+        reward = (dist - new_dist) / self.step_size + success - out
+        return state.replace(
+            pipeline_state={"pos": new_pos, "goal": goal},
+            obs=self._obs(new_pos, goal),
+            reward=reward,
+            done=jnp.maximum(success, out),
+            metrics={"distance": new_dist, "success": success},
+        )
+
+    def _obs(self, pos, goal):
+        return jnp.concatenate([pos, goal - pos])
+
+    @property
+    def observation_size(self) -> int:
+        return 2 * self.dim
+
+    @property
+    def action_size(self) -> int:
+        return self.dim
+
+    @property
+    def backend(self) -> str:
+        return "jax"
