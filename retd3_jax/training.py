@@ -31,8 +31,11 @@ from typing import Any, Callable
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from brax.envs.base import Env, State
 from flax import struct
+from jax.sharding import Mesh, NamedSharding
+from jax.sharding import PartitionSpec as P
 
 from retd3_jax.agents import replay
 from retd3_jax.agents.off_policy import AgentConfig, AgentState, act, act_deterministic, init_agent, update
@@ -69,6 +72,10 @@ class TrainState:
     rng: jax.Array
 
 
+LEARN_SUMS = ("updates", "actor_updates", "critic_loss", "actor_loss", "q_mean", "target_mean")
+DEVICE_AXIS = "devices"
+
+
 def _sizes(env: Env) -> tuple[int, int]:
     obs_size = env.observation_size
     try:
@@ -79,9 +86,12 @@ def _sizes(env: Env) -> tuple[int, int]:
 
 def make_pure_train_fns(env: Env, config: TrainConfig) -> tuple[Callable, Callable]:
     """Un-jitted `init(key)` and `train_chunk(train_state)`, for composing with vmap / jit."""
+    return _make_init(env, config), _make_chunk(env, config)
+
+
+def _make_init(env: Env, config: TrainConfig) -> Callable[[jax.Array], TrainState]:
     obs_dim, act_dim = _sizes(env)
     acfg = config.agent
-    learn_from = max(config.learning_starts, acfg.batch_size)
 
     def init(key: jax.Array) -> TrainState:
         agent_key, env_key, rng = jax.random.split(key, 3)
@@ -93,9 +103,34 @@ def make_pure_train_fns(env: Env, config: TrainConfig) -> tuple[Callable, Callab
             rng=rng,
         )
 
+    return init
+
+
+def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num_devices: int = 1) -> Callable:
+    """`train_chunk(ts)`; with `axis_name`, the per-device body of the data-parallel chunk.
+
+    Per device, the body sees num_envs / num_devices envs and a buffer of capacity / num_devices
+    holding their transitions, and samples batch_size / num_devices of them per update; `update`
+    averages the gradients over the axis. Everything config counts (env_steps, learning_starts,
+    the metrics) stays global.
+    """
+    acfg = config.agent
+    learn_from = max(config.learning_starts, acfg.batch_size)
+    # Devices insert in lockstep, so the global fill is num_devices times the local one.
+    local_learn_from = -(-min(learn_from, acfg.buffer_capacity) // num_devices)
+    local_batch = acfg.batch_size // num_devices
+
+    def device_keys(*keys):
+        # Envs and buffers differ per device, so must their noise and sample indices; the agent's
+        # own rng is left replicated so that every device draws the same critic pair.
+        if axis_name is None:
+            return keys
+        index = jax.lax.axis_index(axis_name)
+        return tuple(jax.random.fold_in(k, index) for k in keys)
+
     def learn(agent: AgentState, buffer: ReplayBuffer, key: jax.Array):
         def one_update(agent, key):
-            return update(agent, replay.sample(buffer, key, acfg.batch_size))
+            return update(agent, replay.sample(buffer, key, local_batch), axis_name=axis_name)
 
         agent, m = jax.lax.scan(one_update, agent, jax.random.split(key, config.updates_per_step))
         return agent, {
@@ -108,11 +143,11 @@ def make_pure_train_fns(env: Env, config: TrainConfig) -> tuple[Callable, Callab
         }
 
     def no_learning(agent: AgentState, buffer: ReplayBuffer, key: jax.Array):
-        keys = ("updates", "actor_updates", "critic_loss", "actor_loss", "q_mean", "target_mean")
-        return agent, {k: jnp.zeros((), jnp.float32) for k in keys}
+        return agent, {k: jnp.zeros((), jnp.float32) for k in LEARN_SUMS}
 
     def iteration(ts: TrainState, _):
         rng, noise_key, uniform_key, learn_key = jax.random.split(ts.rng, 4)
+        noise_key, uniform_key, learn_key = device_keys(noise_key, uniform_key, learn_key)
         obs = ts.env_state.obs
         explore = act(ts.agent.actor_params, obs, noise_key, acfg.exploration_noise)
         uniform = jax.random.uniform(uniform_key, explore.shape, explore.dtype, -1.0, 1.0)
@@ -131,9 +166,10 @@ def make_pure_train_fns(env: Env, config: TrainConfig) -> tuple[Callable, Callab
         )
         env_steps = ts.env_steps + config.num_envs
 
-        agent, learn_sums = jax.lax.cond(
-            env_steps >= learn_from, learn, no_learning, ts.agent, buffer, learn_key
-        )
+        # The buffer-size test matters after resuming from a checkpoint saved without the buffer:
+        # learning pauses until the buffer holds learn_from transitions again.
+        ready = (env_steps >= learn_from) & (buffer.size >= local_learn_from)
+        agent, learn_sums = jax.lax.cond(ready, learn, no_learning, ts.agent, buffer, learn_key)
 
         # Sums and counts, not means, so the chunk averages are exact. Brax's episode_metrics
         # hold each episode's running sums; where episode_done they are that episode's totals.
@@ -150,6 +186,9 @@ def make_pure_train_fns(env: Env, config: TrainConfig) -> tuple[Callable, Callab
     def train_chunk(ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
         ts, per_step = jax.lax.scan(iteration, ts, None, length=config.steps_per_chunk)
         s = jax.tree.map(jnp.sum, per_step)
+        if axis_name is not None:
+            # Learning sums come out of `update` already averaged over devices; env sums are local.
+            s = {k: v if k in LEARN_SUMS else jax.lax.psum(v, axis_name) for k, v in s.items()}
 
         def ratio(num, den):
             return jnp.where(den > 0, num / jnp.maximum(den, 1.0), jnp.nan)
@@ -170,10 +209,10 @@ def make_pure_train_fns(env: Env, config: TrainConfig) -> tuple[Callable, Callab
             if k.startswith("episode/") and k not in ("episode/sum_reward", "episode/length"):
                 metrics[f"episode_sum/{k[len('episode/'):]}"] = ratio(s[k], s["episodes"])
             elif k.startswith("step/"):  # mean over envs and steps of the env's per-step metrics
-                metrics[k] = s[k] / config.steps_per_chunk
+                metrics[k] = s[k] / (config.steps_per_chunk * num_devices)
         return ts, metrics
 
-    return init, train_chunk
+    return train_chunk
 
 
 def make_train_fns(env: Env, config: TrainConfig) -> tuple[Callable, Callable]:
@@ -186,24 +225,89 @@ def make_multi_seed(env: Env, config: TrainConfig) -> tuple[Callable, Callable]:
     """Like `make_train_fns`, vmapped over a leading seed axis: `init(keys)` with keys of shape (S, 2).
 
     Every leaf of the TrainState, counters included, has the leading seed axis. Seeds run in
-    lockstep, so inside the chunk the two counters (env_steps, agent.step) are handed to
+    lockstep, so inside the chunk the counters (env_steps, agent.step, buffer size and position) are handed to
     vmap unbatched: a batched lax.cond predicate would make vmap run both branches, i.e. an
     actor update on every critic update and gradient updates during learning_starts.
-    """
-    init, train_chunk = make_pure_train_fns(env, config)
 
-    def shared_counters(ts: TrainState, env_steps, step) -> TrainState:
-        return ts.replace(env_steps=env_steps, agent=ts.agent.replace(step=step))
+    With more than one device (`jax.device_count() > 1`) training is data parallel over all of
+    them (`jax.shard_map` over a 1-D mesh, axis `DEVICE_AXIS`): each device steps
+    num_envs / ndev envs, keeps their transitions in its capacity / ndev slice of the buffer,
+    samples batch_size / ndev per update, and the gradients are averaged over devices, so the
+    agent is replicated and every update is one of a batch_size batch. The TrainState keeps the
+    single-device shapes as global arrays: agent, counters and rng replicated, env state and
+    buffer split along their env / capacity axis (device d holds envs and slots
+    [d * n / ndev, (d + 1) * n / ndev)). `buffer.size` and `buffer.insert_pos` are those of each
+    device's slice (the same on all), not of the whole buffer. init gives the same state as on
+    one device; chunks then differ from a one-device run, because every device draws its own
+    exploration noise and replay indices. Metrics are over all envs and devices.
+    """
+    init = jax.vmap(_make_init(env, config))
+    n_dev = jax.device_count()
+    if n_dev == 1:
+        return jax.jit(init), jax.jit(_seeds_in_lockstep(_make_chunk(env, config)), donate_argnums=0)
+
+    for name, value in (
+        ("num_envs", config.num_envs),
+        ("batch_size", config.agent.batch_size),
+        ("buffer_capacity", config.agent.buffer_capacity),
+    ):
+        if value % n_dev:
+            raise ValueError(
+                f"{name} {value} does not divide by the {n_dev} devices (jax.device_count()): "
+                "data-parallel training gives every device an equal share"
+            )
+    mesh = Mesh(np.asarray(jax.devices()), (DEVICE_AXIS,))
+    local_chunk = _seeds_in_lockstep(_make_chunk(env, config, DEVICE_AXIS, n_dev))
+
+    def shardings(ts: TrainState):
+        return jax.tree.map(lambda spec: NamedSharding(mesh, spec), _state_specs(ts))
+
+    def sharded_init(keys: jax.Array) -> TrainState:
+        ts = init(keys)
+        return jax.lax.with_sharding_constraint(ts, shardings(ts))
+
+    def sharded_chunk(ts: TrainState):
+        specs = _state_specs(ts)
+        return jax.shard_map(local_chunk, mesh=mesh, in_specs=(specs,), out_specs=(specs, P()))(ts)
+
+    return jax.jit(sharded_init), jax.jit(sharded_chunk, donate_argnums=0)
+
+
+def _state_specs(ts: TrainState) -> TrainState:
+    """PartitionSpecs of a multi-seed TrainState (axis 0 seeds, axis 1 envs or buffer slots)."""
+    split, replicated = P(None, DEVICE_AXIS), P()
+    return TrainState(
+        agent=jax.tree.map(lambda _: replicated, ts.agent),
+        buffer=jax.tree.map(lambda _: split, ts.buffer).replace(insert_pos=replicated, size=replicated),
+        env_state=jax.tree.map(lambda _: split, ts.env_state),
+        env_steps=replicated,
+        rng=replicated,
+    )
+
+
+def _seeds_in_lockstep(train_chunk: Callable) -> Callable:
+    """train_chunk vmapped over seeds with the counters unbatched (see `make_multi_seed`)."""
+    counters = ("env_steps", "step", "size", "insert_pos")
+
+    def get_counters(ts: TrainState) -> tuple:
+        return ts.env_steps, ts.agent.step, ts.buffer.size, ts.buffer.insert_pos
+
+    def shared_counters(ts: TrainState, values: tuple) -> TrainState:
+        env_steps, step, size, insert_pos = values
+        return ts.replace(
+            env_steps=env_steps,
+            agent=ts.agent.replace(step=step),
+            buffer=ts.buffer.replace(size=size, insert_pos=insert_pos),
+        )
 
     def multi_chunk(ts: TrainState):
         n_seeds = ts.env_steps.shape[0]
-        axes = shared_counters(jax.tree.map(lambda _: 0, ts), None, None)
+        axes = shared_counters(jax.tree.map(lambda _: 0, ts), (None,) * len(counters))
         chunk = jax.vmap(train_chunk, in_axes=(axes,), out_axes=(axes, 0))
-        ts, metrics = chunk(shared_counters(ts, ts.env_steps[0], ts.agent.step[0]))
-        n = (n_seeds,)
-        return shared_counters(ts, jnp.broadcast_to(ts.env_steps, n), jnp.broadcast_to(ts.agent.step, n)), metrics
+        ts, metrics = chunk(shared_counters(ts, tuple(c[0] for c in get_counters(ts))))
+        return shared_counters(ts, tuple(jnp.broadcast_to(c, (n_seeds,)) for c in get_counters(ts))), metrics
 
-    return jax.jit(jax.vmap(init)), jax.jit(multi_chunk, donate_argnums=0)
+    return multi_chunk
 
 
 # --------------------------------------------------------------------------------------------

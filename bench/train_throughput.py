@@ -1,0 +1,148 @@
+"""End-to-end training throughput: env steps/s and wall clock per 1M env steps, compile included.
+
+    python bench/train_throughput.py --num-envs 1024 4096 16384 --total-steps 1000000 --json OUT.json
+
+Each size runs `train.py`'s own code path (`retd3_jax.runner.run`, default parallel preset, RE-TD3
+N=4) in a fresh subprocess, so compile time and peak device memory are per size. Reported per size:
+compile time of the training chunk, wall clock from launch to the end of training (env build,
+compilation, training, periodic evaluations; the final export not counted), steady-state env
+steps/s (median over reports after the first), time per 1M env steps, peak device memory, final
+evaluation return and the first env step / wall time at which the evaluation met the walking-gait
+definition in docs/benchmarks.md. Runs on the CPU at toy size (the test does).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+
+# Walking gait (docs/benchmarks.md): survives the whole episode, walks 4 m in the 12 s episode
+# (1.6 times the trajectory generator's own 2.47 m), stays within 0.5 m of the line, COM band <= 5 cm.
+WALKING = {"eval_length": 600, "eval_forward_distance": 4.0, "eval_y_deviation": 0.5, "eval_com_band": 0.05}
+
+
+def is_walking(row: dict, episode_length: int) -> bool:
+    try:
+        return (float(row["eval_length"]) >= episode_length
+                and float(row["eval_forward_distance"]) >= WALKING["eval_forward_distance"]
+                and float(row["eval_y_deviation"]) <= WALKING["eval_y_deviation"]
+                and float(row["eval_com_band"]) <= WALKING["eval_com_band"])
+    except (KeyError, ValueError):
+        return False
+
+
+def single(args) -> dict:
+    import jax
+    import numpy as np
+
+    sys.path.insert(0, str(ROOT))
+    from retd3_jax import runner
+
+    overrides = dict(num_envs=args.num_envs[0], total_steps=args.total_steps, seeds=args.seeds, progress=False,
+                     eval_every=args.eval_every, checkpoint_every=10 * args.total_steps, eval_episodes=args.eval_episodes)
+    if args.buffer_size:
+        overrides["buffer_size"] = args.buffer_size
+    if args.episode_length:
+        overrides["env"] = {"episode_length": args.episode_length}
+    if args.hidden:
+        overrides["hidden"] = args.hidden
+    cfg = runner.resolve_config(overrides)
+    run_dir = Path(tempfile.mkdtemp()) / "run"
+    start = time.time()
+    summary = runner.run(cfg, run_dir)
+    with (run_dir / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    seed0 = [r for r in rows if r["seed"] == str(args.seeds[0])]
+    sps = [float(r["steps_per_sec"]) for r in seed0[1:]] or [float(seed0[0]["steps_per_sec"])]
+    episode_length = args.episode_length or 600
+    walking = [r for r in seed0 if is_walking(r, episode_length)]
+    stats = jax.devices()[0].memory_stats() or {}
+    out = {
+        "num_envs": cfg["num_envs"], "batch_size": cfg["batch_size"], "updates_per_step": cfg["updates_per_step"],
+        "seeds": len(args.seeds), "total_steps": summary["env_steps"],
+        "wall_clock_s": float(seed0[-1]["wall_time"]), "process_s": time.time() - start,
+        "env_steps_per_s": float(np.median(sps)),
+        "s_per_1M_steps": 1e6 / float(np.median(sps)) * len(args.seeds) if sps else None,
+        "final_eval_return": summary["eval_return"], "final_eval_return_std": summary["eval_return_std"],
+        "final_forward_distance": summary["eval_forward_distance"], "final_y_deviation": summary["eval_y_deviation"],
+        "final_com_band": summary["eval_com_band"], "final_eval_length": summary["eval_length"],
+        "walking_at_env_steps": int(walking[0]["env_steps"]) if walking else None,
+        "walking_at_wall_s": float(walking[0]["wall_time"]) if walking else None,
+        "peak_device_memory_gb": stats.get("peak_bytes_in_use", 0) / 2**30 if stats else None,
+        "device": str(jax.devices()[0].device_kind), "jax": jax.__version__,
+        "eval_curve": [(int(r["env_steps"]), float(r["eval_return"]), float(r["wall_time"]))
+                       for r in seed0 if r.get("eval_return") not in ("", None)],
+    }
+    return out
+
+
+def main() -> None:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--num-envs", type=int, nargs="+", default=[1024, 4096, 16384])
+    p.add_argument("--total-steps", type=int, default=1_000_000)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    p.add_argument("--eval-every", type=int, default=200_000)
+    p.add_argument("--eval-episodes", type=int, default=2)
+    p.add_argument("--buffer-size", type=int, default=None)
+    p.add_argument("--episode-length", type=int, default=None, help="shorter episodes for toy runs")
+    p.add_argument("--hidden", type=int, nargs="+", default=None)
+    p.add_argument("--json", default=None)
+    p.add_argument("--single", action="store_true", help=argparse.SUPPRESS)
+    args = p.parse_args()
+    if args.single:
+        print("RESULT " + json.dumps(single(args)), flush=True)
+        return
+
+    results = []
+    for n in args.num_envs:
+        proc = subprocess.run(_child_argv(n, args), capture_output=True, text=True)
+        lines = [l for l in proc.stdout.splitlines() if l.startswith("RESULT ")]
+        if proc.returncode or not lines:
+            print(proc.stdout[-3000:], proc.stderr[-3000:], file=sys.stderr)
+            results.append({"num_envs": n, "error": f"exit {proc.returncode}"})
+            continue
+        r = json.loads(lines[-1][len("RESULT "):])
+        compiled = [l for l in proc.stdout.splitlines() if l.startswith("compiled the training chunk in")]
+        r["compile_s"] = float(compiled[-1].split()[-2]) if compiled else None
+        results.append(r)
+        print(f"num_envs {n}: {r['env_steps_per_s']:,.0f} env steps/s, compile {r['compile_s']} s, {r['wall_clock_s']:.1f} s wall clock, "
+              f"eval {r['final_eval_return']:.1f}", flush=True)
+        if args.json:
+            Path(args.json).write_text(json.dumps(results, indent=2))
+
+    print(f"\n{'envs':>6} {'batch':>5} {'upd':>4} {'steps/s':>10} {'s/1M':>6} {'wall s':>7} {'peak GB':>7} "
+          f"{'eval':>7} {'dist m':>6} {'walk@steps':>10} {'walk@s':>6}")
+    for r in results:
+        if "error" in r:
+            print(f"{r['num_envs']:>6} {r['error']}")
+            continue
+        mem = r["peak_device_memory_gb"]
+        print(f"{r['num_envs']:>6} {r['batch_size']:>5} {r['updates_per_step']:>4} {r['env_steps_per_s']:>10,.0f} "
+              f"{r['s_per_1M_steps']:>6.1f} {r['wall_clock_s']:>7.1f} {mem if mem is not None else float('nan'):>7.2f} "
+              f"{r['final_eval_return']:>7.1f} {r['final_forward_distance']:>6.2f} "
+              f"{str(r['walking_at_env_steps']):>10} {str(round(r['walking_at_wall_s'], 1) if r['walking_at_wall_s'] else None):>6}")
+
+
+def _child_argv(n: int, args) -> list[str]:
+    cmd = [sys.executable, __file__, "--single", "--num-envs", str(n), "--total-steps", str(args.total_steps),
+           "--eval-every", str(args.eval_every), "--eval-episodes", str(args.eval_episodes),
+           "--seeds", *map(str, args.seeds)]
+    if args.buffer_size:
+        cmd += ["--buffer-size", str(args.buffer_size)]
+    if args.episode_length:
+        cmd += ["--episode-length", str(args.episode_length)]
+    if args.hidden:
+        cmd += ["--hidden", *map(str, args.hidden)]
+    return cmd
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,61 @@
+"""bench/env_throughput.py runs end to end at toy size on the CPU and writes sane JSON.
+
+A smoke test of the benchmark's plumbing, not a timed test: it checks that the numbers exist and are
+positive and consistent, never how large they are.
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+BENCH = Path(__file__).resolve().parent.parent / "bench" / "env_throughput.py"
+
+
+def _load_bench():
+    spec = importlib.util.spec_from_file_location("bench_env_throughput", BENCH)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _positive(x):
+    return isinstance(x, (int, float)) and math.isfinite(x) and x > 0
+
+
+def test_env_throughput_toy_cpu(tmp_path, capsys):
+    bench = _load_bench()
+    out = tmp_path / "bench.json"
+    batch, steps, repeats = 8, 5, 2
+    # Three functions (reset, env rollout, raw rollout), each compiled once, two at a time, at XLA
+    # optimization level 0 (compiles about 3x faster on the CPU; the numbers are not looked at).
+    bench.main(["--num-envs", str(batch), "--steps", str(steps), "--repeats", str(repeats),
+                "--compile-workers", "2", "--fast-compile", "--json", str(out)])
+
+    report = json.loads(out.read_text())
+    meta = report["meta"]
+    assert meta["platform"] and meta["device_kind"] and meta["jax"]
+    assert meta["substeps"] == 5 and meta["steps"] == steps and meta["repeats"] == repeats
+    assert _positive(meta["compile_total_s"]) and meta["fast_compile"] is True
+
+    (row,) = report["results"]
+    assert "error" not in row, row.get("error")
+    assert row["num_envs"] == batch
+    for kind in ("env", "raw"):
+        entry = row[kind]
+        assert len(entry["times_s"]) == repeats and all(_positive(t) for t in entry["times_s"])
+        for key in ("median_s", "control_steps_per_s", "physics_steps_per_s", "compile_s", "lower_s", "warmup_s"):
+            assert _positive(entry[key]), (kind, key, entry[key])
+        assert math.isclose(entry["control_steps_per_s"], batch * steps / entry["median_s"], rel_tol=1e-9)
+        assert math.isclose(entry["physics_steps_per_s"], 5 * entry["control_steps_per_s"], rel_tol=1e-9)
+    assert _positive(row["ratio_env_over_raw"])
+    assert math.isclose(row["ratio_env_over_raw"],
+                        row["env"]["control_steps_per_s"] / row["raw"]["control_steps_per_s"], rel_tol=1e-9)
+    assert row["env_nonfinite_last_step"] == 0.0
+    assert row["peak_bytes_in_use"] is None or row["peak_bytes_in_use"] > 0
+    assert report["variants"] == [] and report["profile"] == []
+
+    table = capsys.readouterr().out.strip().splitlines()
+    assert table[-1].startswith(f"| {batch} |")  # the table is printed last

@@ -1,0 +1,167 @@
+"""train.py end to end on the CPU: flags, every artefact of a run, kill-and-resume, bad checkpoints."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import train
+from retd3_jax import envs, policy_file, runner
+
+ROOT = Path(__file__).resolve().parent.parent
+# Small enough for a CPU: 8 envs, tiny networks, 100-step episodes.
+SMALL = [
+    "--num-envs", "8", "--buffer-size", "4000", "--batch-size", "64", "--learning-starts", "200",
+    "--hidden", "32", "32", "--eval-episodes", "1", "--steps-per-chunk", "16",
+    "--env-config", '{"episode_length": 100}', "--no-progress",
+]
+
+
+@pytest.mark.parametrize(
+    "argv, message",
+    [
+        (["--num-envs", "0"], "--num-envs"),
+        (["--total-steps", "-5"], "--total-steps"),
+        (["--n-critics", "1"], "--n-critics"),
+        (["--algo", "ppo2"], "--algo"),
+        (["--batch-size", "512", "--buffer-size", "256"], "--batch-size"),
+        (["--algo", "td3", "--n-critics", "3"], "--n-critics"),
+        (["--env-config", '{"episode_lenght": 5}'], "episode_lenght"),
+        (["--env-config", "not json"], "--env-config"),
+        (["--preset", "fast"], "--preset"),
+    ],
+)
+def test_bad_flags_are_refused_naming_the_flag(argv, message, capsys, tmp_path):
+    try:
+        rc = train.main(argv + ["--logdir", str(tmp_path)])
+    except SystemExit as e:  # argparse's own refusals
+        rc = e.code
+    assert rc == 2
+    assert message in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())  # nothing was started
+
+
+def test_presets_resolve_to_documented_sizes():
+    paper = runner.resolve_config({"preset": "paper"})
+    assert (paper["num_envs"], paper["batch_size"], paper["updates_per_step"]) == (1, 256, 1)
+    assert (paper["critic_lr"], paper["actor_lr"], paper["gamma"], paper["tau"]) == (3e-3, 3e-4, 0.99, 0.005)
+    assert (paper["n_critics"], paper["buffer_size"], paper["total_steps"]) == (4, 1_000_000, 1_000_000)
+    big = runner.resolve_config({"num_envs": 4096})
+    assert big["batch_size"] == 4096
+    # The parallel preset keeps gradient samples per collected transition at REPLAY_RATIO.
+    assert big["batch_size"] * big["updates_per_step"] == runner.REPLAY_RATIO * 4096
+    assert runner.resolve_config({"algo": "td3"})["n_critics"] == 2
+
+
+@pytest.fixture(scope="module")
+def finished_run(tmp_path_factory):
+    logdir = tmp_path_factory.mktemp("runs")
+    rc = train.main(SMALL + ["--total-steps", "1024", "--eval-every", "512", "--checkpoint-every", "512",
+                             "--seeds", "0", "1", "--logdir", str(logdir), "--run-name", "r"])
+    assert rc == 0
+    return logdir / "r"
+
+
+def test_a_run_writes_every_artefact(finished_run):
+    run = finished_run
+    cfg = json.loads((run / "config.json").read_text())
+    assert cfg["algo"] == "retd3" and cfg["n_critics"] == 4 and cfg["seeds"] == [0, 1]
+    with (run / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert {r["seed"] for r in rows} == {"0", "1"}
+    for column in ("env_steps", "steps_per_sec", "critic_loss", "actor_loss", "q_mean", "episode_return",
+                   "step_reward_velocity", "step_reward_orientation", "step_reward_energy", "step_com_height",
+                   "step_y_deviation", "eval_return", "eval_com_band", "eval_y_deviation"):
+        assert column in rows[0], column
+    assert np.isfinite(float(rows[-1]["critic_loss"])) and float(rows[-1]["steps_per_sec"]) > 0
+    assert any(p.name.startswith("events") for p in (run / "tb").iterdir())
+    assert [p.name for p in (run / "checkpoints").iterdir() if p.name.isdigit()]
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["env_steps"] >= 1024 and len(summary["per_seed"]) == 2
+    for key in ("eval_return", "eval_com_band", "eval_y_deviation", "wall_clock_s"):
+        assert np.isfinite(summary[key]), key
+    assert (run / "reward_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    traces = np.load(run / "final_eval.npz")
+    assert traces["metric_com_height"].shape[:2] == (2, 1)
+    # The exported policy loads with NumPy alone, carries the task spec, and acts like the actor.
+    policy = policy_file.load(run)
+    env = envs.make("LaikagoWalk", episode_length=100)
+    policy_file.check_spec(policy.spec, policy_file.task_spec(env.config))
+    assert policy.spec["seed"] == 0 and policy.spec["algo"] == "retd3"
+    a = policy(np.zeros((3, 37), np.float32))
+    assert a.shape == (3, 12) and np.all(np.abs(a) <= 1)
+    other = policy_file.load(run / "policy_seed1.npz")
+    assert not np.allclose(other(np.ones(37)), policy(np.ones(37)))  # independent seeds
+
+
+def test_an_existing_run_is_not_overwritten(finished_run, capsys):
+    with pytest.raises(runner.RunError, match="already holds a run"):
+        runner.run(runner.resolve_config({}), finished_run)
+
+
+def _checkpoint_steps(run: Path) -> list[int]:
+    d = run / "checkpoints"
+    return sorted(int(p.name) for p in d.iterdir() if p.name.isdigit()) if d.exists() else []
+
+
+def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path):
+    run = tmp_path / "k"
+    cmd = [sys.executable, str(ROOT / "train.py"), *SMALL, "--total-steps", "100000", "--eval-every", "100000",
+           "--checkpoint-every", "256", "--logdir", str(tmp_path), "--run-name", "k"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=os.environ.copy())
+    deadline = time.time() + 600
+    try:
+        while len(_checkpoint_steps(run)) < 2 and time.time() < deadline and proc.poll() is None:
+            time.sleep(0.5)
+    finally:
+        proc.send_signal(signal.SIGKILL)  # no chance to clean up: the worst case
+        proc.wait()
+    steps = _checkpoint_steps(run)
+    assert len(steps) >= 1, proc.stderr.read().decode()[-2000:]
+    last = steps[-1]
+
+    target = last + 256
+    rc = train.main(["--resume", str(run), "--total-steps", str(target), "--no-progress"])
+    assert rc == 0
+    summary = json.loads((run / "summary.json").read_text())
+    assert last < summary["env_steps"] <= target + 128
+    with (run / "metrics.csv").open() as f:
+        env_steps = [int(r["env_steps"]) for r in csv.DictReader(f)]
+    assert env_steps == sorted(env_steps) and len(env_steps) == len(set(env_steps))  # no duplicated rows
+    assert env_steps[0] == 128 and env_steps[-1] == summary["env_steps"]  # none lost before the checkpoint
+
+
+def test_bad_checkpoints_are_clear_errors(finished_run, tmp_path, capsys):
+    run = tmp_path / "copy"
+    shutil.copytree(finished_run, run)
+    # Other flags than the saved run's: refused before anything loads.
+    assert train.main(["--resume", str(run), "--n-critics", "3"]) == 2
+    assert "incompatible" in capsys.readouterr().err
+    # A config edited to other network sizes no longer fits the stored arrays.
+    cfg = json.loads((run / "config.json").read_text())
+    (run / "config.json").write_text(json.dumps(dict(cfg, hidden=[16, 16])))
+    assert train.main(["--resume", str(run), "--total-steps", "5000"]) == 2
+    assert "does not fit" in capsys.readouterr().err
+    (run / "config.json").write_text(json.dumps(cfg))
+    # Corrupt array data.
+    for p in (run / "checkpoints").rglob("*"):
+        if p.is_file() and p.stat().st_size > 1000:
+            p.write_bytes(b"garbage" * 10)
+    assert train.main(["--resume", str(run), "--total-steps", "5000"]) == 2
+    assert "corrupt" in capsys.readouterr().err
+    # No checkpoint at all.
+    shutil.rmtree(run / "checkpoints")
+    assert train.main(["--resume", str(run), "--total-steps", "5000"]) == 2
+    assert "no checkpoint" in capsys.readouterr().err
+    assert train.main(["--resume", str(tmp_path / "nowhere")]) == 2
+    assert "no config.json" in capsys.readouterr().err
