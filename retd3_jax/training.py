@@ -4,7 +4,8 @@ One iteration: act in all B envs, step them, insert the B transitions into the
 replay buffer, then run `updates_per_step` gradient updates. `train_chunk`
 scans `steps_per_chunk` iterations and returns chunk metrics; the host only
 logs between chunks. Everything is a pytree, so seeds are one `jax.vmap` away
-(`make_multi_seed`).
+and devices one `jax.shard_map` away (both in `make_multi_seed`, the shard_map
+only where there is more than one device).
 
 The env must be wrapped by `retd3_jax.envs.wrappers.wrap_for_training` (see its
 contract): we bootstrap from info['final_obs'], never from the auto-reset obs,
@@ -268,7 +269,12 @@ def make_multi_seed(env: Env, config: TrainConfig) -> tuple[Callable, Callable]:
 
     def sharded_chunk(ts: TrainState):
         specs = _state_specs(ts)
-        return jax.shard_map(local_chunk, mesh=mesh, in_specs=(specs,), out_specs=(specs, P()))(ts)
+        # No check_vma: MJX's solver does not type-check under it (a lax.cond whose branches
+        # return device-varying and invariant values). The agent stays replicated because every
+        # device applies the same pmean'd gradients from the same state and rng.
+        return jax.shard_map(
+            local_chunk, mesh=mesh, in_specs=(specs,), out_specs=(specs, P()), check_vma=False
+        )(ts)
 
     return jax.jit(sharded_init), jax.jit(sharded_chunk, donate_argnums=0)
 

@@ -117,7 +117,8 @@ def _checkpoint_steps(run: Path) -> list[int]:
 def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path):
     run = tmp_path / "k"
     cmd = [sys.executable, str(ROOT / "train.py"), *SMALL, "--total-steps", "100000", "--eval-every", "100000",
-           "--checkpoint-every", "256", "--logdir", str(tmp_path), "--run-name", "k"]
+           "--checkpoint-every", "256", "--seeds", "0", "1", "--logdir", str(tmp_path), "--run-name", "k"]
+    # Same shapes as `finished_run`, so the subprocess finds its programs in the compilation cache.
     proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, env=os.environ.copy())
     deadline = time.time() + 600
     try:
@@ -137,8 +138,10 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path):
     assert last < summary["env_steps"] <= target + 128
     with (run / "metrics.csv").open() as f:
         env_steps = [int(r["env_steps"]) for r in csv.DictReader(f)]
-    assert env_steps == sorted(env_steps) and len(env_steps) == len(set(env_steps))  # no duplicated rows
-    assert env_steps[0] == 128 and env_steps[-1] == summary["env_steps"]  # none lost before the checkpoint
+    seed0 = env_steps[::2]  # rows alternate seed 0, seed 1
+    assert env_steps[1::2] == seed0
+    assert seed0 == sorted(seed0) and len(seed0) == len(set(seed0))  # no duplicated rows
+    assert seed0[0] == 128 and seed0[-1] == summary["env_steps"]  # none lost before the checkpoint
 
 
 def test_bad_checkpoints_are_clear_errors(finished_run, tmp_path, capsys):

@@ -151,7 +151,36 @@ def act(actor_params: Any, obs: jax.Array, key: jax.Array, noise_std: float | ja
     return jnp.clip(a + noise_std * jax.random.normal(key, a.shape, a.dtype), -1.0, 1.0)
 
 
-def update(state: AgentState, batch: Transition) -> tuple[AgentState, dict[str, jax.Array]]:
+def _local_params(params: Any, batch: Transition, axis_name: Any) -> Any:
+    """params as a per-device value, so that differentiating w.r.t. them gives this device's gradient.
+
+    Under `jax.shard_map` with check_vma, replicated (device-invariant) params meet the
+    device-varying batch through an implicit cast whose transpose is a psum: the gradient would
+    come back already summed over devices, and the pmean after it would leave it ndev times too
+    large. Casting explicitly first makes the gradient local on every tracer. Under vmap with an
+    axis name, or shard_map without check_vma, nothing varies by type and nothing needs casting.
+    """
+    axes = tuple(axis_name) if isinstance(axis_name, (tuple, list)) else (axis_name,)
+    batch_varies = _varying_axes(batch.reward)
+
+    def local(p):
+        missing = tuple(a for a in axes if a in batch_varies and a not in _varying_axes(p))
+        return jax.lax.pcast(p, missing, to="varying") if missing else p
+
+    return jax.tree.map(local, params)
+
+
+def _varying_axes(x: jax.Array) -> frozenset:
+    """The shard_map axes along which x's type says it varies (empty outside check_vma)."""
+    aval = jax.typeof(x)
+    if hasattr(aval, "vma"):  # JAX < 0.10
+        return frozenset(aval.vma)
+    return frozenset(getattr(getattr(aval, "manual_axis_type", None), "varying", ()))  # JAX >= 0.10
+
+
+def update(
+    state: AgentState, batch: Transition, axis_name: Any = None
+) -> tuple[AgentState, dict[str, jax.Array]]:
     """One critic update; plus, every `policy_delay`-th call, one actor update and the soft target update.
 
     The update rng is split as (next rng, target key, actor key), and each
@@ -162,6 +191,13 @@ def update(state: AgentState, batch: Transition) -> tuple[AgentState, dict[str, 
     steps without an actor update), actor_updated (1.0 / 0.0, to average
     actor_loss exactly), q_mean (over critics and batch, before the step) and
     target_mean.
+
+    Data parallel: with `axis_name` (a shard_map or vmap axis), `batch` is this device's share
+    of the batch, and the critic and actor gradients and the metrics are averaged over the axis
+    with `lax.pmean`, so with equal shares the update is the one of the whole batch and
+    identical on every device. `state` (its rng included) must be the same on every device:
+    then all draw the same critic pair, and the same target smoothing noise, which is harmless
+    because each device applies it to different transitions.
     """
     cfg = state.config
     nets = make_networks(cfg, state.act_dim)
@@ -176,7 +212,13 @@ def update(state: AgentState, batch: Transition) -> tuple[AgentState, dict[str, 
         q = nets.critics.apply(params, batch.obs, batch.action)  # (N, B)
         return jnp.sum(jnp.mean((q - y) ** 2, axis=-1)), q
 
-    (critic_loss, q), grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(state.critic_params)
+    if axis_name is None:
+        (critic_loss, q), grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(state.critic_params)
+    else:
+        (critic_loss, q), grads = jax.value_and_grad(critic_loss_fn, has_aux=True)(
+            _local_params(state.critic_params, batch, axis_name)
+        )
+        grads, critic_loss = jax.lax.pmean((grads, critic_loss), axis_name)
     updates, critic_opt_state = critic_tx.update(grads, state.critic_opt_state, state.critic_params)
     state = state.replace(
         critic_params=optax.apply_updates(state.critic_params, updates),
@@ -187,7 +229,12 @@ def update(state: AgentState, batch: Transition) -> tuple[AgentState, dict[str, 
 
     # As in TD3, the actor sees the freshly updated critics.
     def actor_and_targets(state):
-        loss, grads = jax.value_and_grad(algo.actor_loss)(state.actor_params, nets, state, batch, actor_key)
+        if axis_name is None:
+            loss, grads = jax.value_and_grad(algo.actor_loss)(state.actor_params, nets, state, batch, actor_key)
+        else:
+            params = _local_params(state.actor_params, batch, axis_name)
+            loss, grads = jax.value_and_grad(algo.actor_loss)(params, nets, state, batch, actor_key)
+            grads, loss = jax.lax.pmean((grads, loss), axis_name)
         updates, actor_opt_state = actor_tx.update(grads, state.actor_opt_state, state.actor_params)
         actor_params = optax.apply_updates(state.actor_params, updates)
         return state.replace(
@@ -211,6 +258,8 @@ def update(state: AgentState, batch: Transition) -> tuple[AgentState, dict[str, 
         "q_mean": jnp.mean(q),
         "target_mean": jnp.mean(y),
     }
+    if axis_name is not None:
+        metrics["q_mean"], metrics["target_mean"] = jax.lax.pmean((metrics["q_mean"], metrics["target_mean"]), axis_name)
     return state, metrics
 
 

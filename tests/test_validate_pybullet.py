@@ -1,0 +1,238 @@
+"""The PyBullet replay (retd3_jax/pybullet_sim.py, validate_pybullet.py) against the MJX env.
+
+Tolerances are the gaps measured in docs/sim2sim.md with about a factor of two of margin; the MJX
+step is compiled once for the whole module (about 20-30 s on CPU).
+"""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import subprocess
+import sys
+from pathlib import Path
+from types import SimpleNamespace
+
+import mujoco
+import numpy as np
+import pytest
+
+from retd3_jax import policy_file, robot
+from retd3_jax.envs.laikago import default_config
+from retd3_jax.pybullet_sim import LaikagoBullet, zero_actor_params
+
+ROOT = Path(__file__).resolve().parents[1]
+VALIDATOR = ROOT / "validate_pybullet.py"
+
+# Zero-residual gait, 300 control steps, seeds 0-2 (docs/sim2sim.md): measured |PyBullet - MJX| per
+# episode at most 0.041 m forward distance (of 1.2 m), 3.8 mm COM mean, 3.2 mm COM band, 24 % energy
+# per step (PyBullet's explicit PD at 4 ms spends more) and 1.5 % return; all survive in both.
+GAIT_STEPS = 300
+GAIT_SEEDS = 3
+TOL_DISTANCE = 0.10  # m
+TOL_COM_MEAN = 0.008  # m
+TOL_COM_BAND = 0.008  # m
+TOL_ENERGY_REL = 0.45
+TOL_RETURN_REL = 0.05
+
+
+def _load_validator():
+    spec = importlib.util.spec_from_file_location("validate_pybullet", VALIDATOR)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+vp = _load_validator()
+
+
+@pytest.fixture(scope="module")
+def env_config():
+    return default_config().to_dict()
+
+
+@pytest.fixture(scope="module")
+def mjx(env_config):
+    replay = vp.MjxReplay(env_config)
+    replay.compile()
+    return replay
+
+
+@pytest.fixture(scope="module")
+def bullet(env_config):
+    sim = LaikagoBullet(env_config)
+    yield sim
+    sim.close()
+
+
+@pytest.fixture(scope="module")
+def zero_policy(tmp_path_factory):
+    path = tmp_path_factory.mktemp("zero") / "policy.npz"
+    return policy_file.save(path, zero_actor_params(), policy_file.task_spec(default_config()))
+
+
+def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, str(VALIDATOR), *args], capture_output=True, text=True, cwd=ROOT, timeout=timeout
+    )
+
+
+def test_initial_observation_matches_mjx(mjx, bullet):
+    for seed in range(3):
+        obs_mjx = mjx.reset(seed)
+        obs_bullet = bullet.reset(joint_angles=mjx.initial_joint_angles())
+        # float32 rounding of the same state: 1.2e-7 measured.
+        np.testing.assert_allclose(obs_bullet, obs_mjx, atol=1e-5, err_msg=f"seed {seed}")
+        assert obs_mjx[24:28].sum() >= 2  # the pose stands on its toes in both
+
+
+def test_observation_of_an_arbitrary_state_matches_mjx_env(mjx, bullet):
+    """Joint order, quaternion order, SDK signs and toe heights read from PyBullet equal the MJX env's
+    `_observation` of the same tilted, moving state (acceleration excluded: it needs a step)."""
+    p, c = bullet._p, bullet.client
+    env = mjx.env
+    model = env.mj_model
+    data = mujoco.MjData(model)
+    rng = np.random.default_rng(3)
+    lower, upper = robot.urdf_joint_limits()
+    for _ in range(3):
+        quat = np.array([1.0, *rng.normal(scale=0.15, size=3)])
+        quat /= np.linalg.norm(quat)
+        joints = rng.uniform(lower, upper)
+        joint_vel = rng.normal(scale=2.0, size=12)
+        base = np.array([0.3, -0.2, 0.45])
+        data.qpos[:] = np.concatenate([base, quat, joints])
+        data.qvel[:] = np.concatenate([rng.normal(size=6), joint_vel])
+        mujoco.mj_forward(model, data)
+        view = SimpleNamespace(qpos=data.qpos.copy(), qvel=data.qvel.copy(), xpos=data.xpos.copy())
+        expected = np.asarray(env._observation(view, np.zeros(3)))
+
+        bullet.reset(joint_angles=joints)
+        w, x, y, z = quat
+        p.resetBasePositionAndOrientation(bullet.body, base.tolist(), [x, y, z, w], physicsClientId=c)
+        for j, angle, vel in zip(bullet.joints, joints, joint_vel):
+            p.resetJointState(bullet.body, j, float(angle), float(vel), physicsClientId=c)
+        got = bullet.observation(np.zeros(3))
+        np.testing.assert_allclose(got[:34], expected[:34], atol=2e-5)
+        assert bullet.com_height() == pytest.approx(data.subtree_com[model.body(robot.BASE_LINK).id, 2], abs=1e-6)
+
+
+def test_initial_noise_has_the_env_distribution(bullet):
+    rng = np.random.default_rng(0)
+    draws = np.stack([bullet.initial_joint_angles(rng) for _ in range(400)]) - bullet.home[7:]
+    noise = default_config().init_joint_noise
+    assert np.all(np.abs(draws) <= noise + 1e-12)
+    # uniform on [-noise, noise]: mean 0, std noise / sqrt(3)
+    assert np.abs(draws.mean(axis=0)).max() < 0.2 * noise
+    np.testing.assert_allclose(draws.std(axis=0), noise / np.sqrt(3), rtol=0.15)
+
+
+def test_zero_residual_gait_agrees_between_simulators(mjx, zero_policy, env_config, tmp_path):
+    policy, config = vp.load_policy(zero_policy)
+    assert config == env_config
+    report = vp.validate(policy, config, episodes=GAIT_SEEDS, steps=GAIT_STEPS, seed=0, mjx=mjx, log=lambda s: None)
+    for episode in report["episodes"]:
+        pb, mj, gap = episode["pybullet"], episode["mjx"], episode["gap"]
+        where = f"seed {episode['seed']}: pybullet {pb} mjx {mj}"
+        assert pb["survived"] and mj["survived"], where
+        assert abs(gap["forward_distance"]) < TOL_DISTANCE, where
+        assert pb["forward_distance"] > 0.8 and mj["forward_distance"] > 0.8, where  # both actually walk
+        assert abs(gap["com_mean"]) < TOL_COM_MEAN, where
+        assert abs(gap["com_band"]) < TOL_COM_BAND, where
+        assert abs(gap["energy_per_step"]) < TOL_ENERGY_REL * mj["energy_per_step"], where
+        assert abs(gap["return"]) < TOL_RETURN_REL * abs(mj["return"]), where
+    # The report survives the trip through JSON and the plot renders.
+    report["policy"] = str(zero_policy)
+    out = tmp_path / "report.json"
+    out.write_text(json.dumps(vp._finite(report)))
+    assert json.loads(out.read_text())["episodes"][0]["mjx"]["steps"] == GAIT_STEPS
+    vp.write_plot(report, tmp_path / "gap.png")
+    assert (tmp_path / "gap.png").stat().st_size > 10_000
+    table = vp.format_table(report)
+    assert "forward distance" in table and "gap (PB-MJX)" in table
+
+
+def test_main_writes_json_and_plot(mjx, zero_policy, tmp_path, capsys):
+    out, plot = tmp_path / "r.json", tmp_path / "r.png"
+    rc = vp.main(["--policy", str(zero_policy.parent), "--steps", "20", "--json", str(out), "--plot", str(plot)], mjx=mjx)
+    assert rc == 0
+    report = json.loads(out.read_text())
+    episode = report["episodes"][0]
+    for sim in ("pybullet", "mjx"):
+        for key in ("return", "reward_velocity", "reward_orientation", "reward_energy", "survived", "fell_at_step",
+                    "forward_distance", "forward_speed", "com_band", "com_mean", "y_max_abs", "energy"):
+            assert key in episode[sim], (sim, key)
+    assert plot.stat().st_size > 0
+    printed = capsys.readouterr().out
+    assert "episode 1/1" in printed and "pybullet" in printed and "mjx" in printed
+
+
+def _save_with(path: Path, **changes) -> Path:
+    config = default_config()
+    for key, value in changes.get("config", {}).items():
+        config[key].update(value) if isinstance(value, dict) else config.__setitem__(key, value)
+    spec = policy_file.task_spec(config)
+    spec.update(changes.get("spec", {}))
+    params = zero_actor_params(obs_size=spec["obs_size"], hidden=(8,))
+    return policy_file.save(path, params, spec)
+
+
+def test_spec_mismatches_are_refused(tmp_path):
+    other_gen = _save_with(tmp_path / "gen" / "policy.npz", config={"generator": {"frequency": 1.5}})
+    with pytest.raises(policy_file.PolicyFileError, match=r"generator: policy has .*'frequency': 1.5"):
+        vp.load_policy(other_gen)
+    other_obs = _save_with(tmp_path / "obs" / "policy.npz", spec={"obs_size": 36})
+    with pytest.raises(policy_file.PolicyFileError, match="obs_size: policy has 36, simulator has 37"):
+        vp.load_policy(other_obs)
+    reordered = _save_with(tmp_path / "order" / "policy.npz", spec={"joint_names": list(reversed(robot.JOINT_NAMES))})
+    with pytest.raises(policy_file.PolicyFileError, match="joint_names"):
+        vp.load_policy(reordered)
+    # A reward scale is not part of what an action means: accepted, and used for the report.
+    rescaled = _save_with(tmp_path / "scale" / "policy.npz", config={"reward": {"velocity_scale": 100.0}})
+    assert vp.load_policy(rescaled)[1]["reward"]["velocity_scale"] == 100.0
+
+
+def test_cli_refuses_a_missing_file(tmp_path):
+    result = _cli("--policy", str(tmp_path / "nowhere"), "--no-mjx")
+    assert result.returncode == 2, result
+    assert "refused" in result.stderr and "no policy file" in result.stderr, result.stderr
+    assert "Traceback" not in result.stderr
+
+
+def test_corrupt_and_mismatched_files_are_clear_errors(tmp_path, capsys):
+    corrupt = tmp_path / "corrupt.npz"
+    corrupt.write_bytes(b"this is not a zip archive" * 10)
+    truncated = tmp_path / "truncated.npz"
+    truncated.write_bytes(_save_with(tmp_path / "ok" / "policy.npz").read_bytes()[:300])
+    other_gen = _save_with(tmp_path / "gen" / "policy.npz", config={"generator": {"frequency": 1.5}})
+    for path, message in ((corrupt, "not a readable policy file"), (truncated, "not a readable policy file"),
+                          (other_gen.parent, "generator: policy has")):
+        assert vp.main(["--policy", str(path), "--no-mjx"]) == 2
+        err = capsys.readouterr().err
+        assert "refused" in err and message in err, err
+
+
+def test_pybullet_only_run_with_frames(zero_policy, tmp_path, capsys):
+    frames, out = tmp_path / "frames", tmp_path / "r.json"
+    assert vp.main(["--policy", str(zero_policy), "--no-mjx", "--steps", "12", "--frames", str(frames), "--json", str(out)]) == 0
+    printed = capsys.readouterr().out
+    assert "episode 1/1" in printed
+    written = sorted(frames.glob("*.png"))
+    if "rendering failed" in printed:  # allowed to degrade, but it must say so
+        assert not written
+    else:
+        assert len(written) == vp.FRAMES_PER_EPISODE
+    report = json.loads(out.read_text())
+    assert "mjx" not in report["episodes"][0] and report["episodes"][0]["pybullet"]["steps"] == 12
+
+
+def test_frame_writer_degrades_with_a_message(tmp_path, capsys):
+    class Broken:
+        def render(self):
+            raise RuntimeError("no renderer here")
+
+    frames = vp.FrameWriter(tmp_path / "frames", steps=10)
+    frames(Broken(), 0, 0)
+    frames(Broken(), 0, 9)
+    assert not frames.enabled and not frames.written
+    assert capsys.readouterr().out.count("rendering failed (RuntimeError: no renderer here)") == 1
