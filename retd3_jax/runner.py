@@ -346,7 +346,11 @@ def reward_curve_png(rows: list[dict[str, Any]], path: Path, title: str) -> None
 
 
 def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, Any]:
-    """Train (or continue) the run in `run_dir`; returns the summary."""
+    """Train (or continue) the run in `run_dir`; returns the summary.
+
+    Wall-clock figures count from this call, so they include building the env and compiling.
+    """
+    launch = time.time()
     run_dir.mkdir(parents=True, exist_ok=True)
     if not resume:
         if (run_dir / CONFIG_FILE).exists():
@@ -391,7 +395,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
     train_chunk = train_chunk.lower(ts).compile()
     print(f"compiled the training chunk in {time.time() - compile_start:.1f} s")
     bar = _progress(cfg["progress"], total, env_steps)
-    t0 = time.time() - host["wall_time"]
+    t0 = launch - host["wall_time"]
     try:
         while env_steps < total and not stop["requested"]:
             chunk_start = time.time()
