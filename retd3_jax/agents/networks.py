@@ -25,23 +25,32 @@ class MLP(nn.Module):
 
     out_dim: int
     hidden: Sequence[int] = (256, 256)
+    out_init_scale: float = 1.0  # variance scale of the output layer's initial weights
 
     @nn.compact
     def __call__(self, x: jax.Array) -> jax.Array:
         for i, width in enumerate(self.hidden):
             x = nn.relu(nn.Dense(width, name=f"hidden_{i}")(x))
-        return nn.Dense(self.out_dim, name="out")(x)
+        init = nn.initializers.variance_scaling(self.out_init_scale, "fan_in", "truncated_normal")
+        return nn.Dense(self.out_dim, kernel_init=init, name="out")(x)
 
 
 class Actor(nn.Module):
-    """Deterministic policy obs -> action in [-1, 1]^act_dim (tanh output)."""
+    """Deterministic policy obs -> action in [-1, 1]^act_dim (tanh output).
+
+    The output layer starts near zero: the action is a residual on top of the trajectory
+    generator, so an untrained actor should walk the generator's gait instead of disturbing it
+    with a random offset (measured on the CPU: with Flax's default init the first evaluations
+    fell within 15 steps, where the generator alone walks the whole episode).
+    """
 
     act_dim: int
     hidden: Sequence[int] = (256, 256)
+    out_init_scale: float = 1e-4
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> jax.Array:
-        return jnp.tanh(MLP(self.act_dim, tuple(self.hidden), name="mlp")(obs))
+        return jnp.tanh(MLP(self.act_dim, tuple(self.hidden), self.out_init_scale, name="mlp")(obs))
 
     @staticmethod
     def from_params(params: Any) -> "Actor":
