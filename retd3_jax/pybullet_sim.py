@@ -24,19 +24,7 @@ import numpy as np
 
 from retd3_jax import robot
 
-# Per-step figures, named as `retd3_jax.envs.laikago.METRIC_NAMES` (not imported: it pulls in JAX).
-METRIC_NAMES = (
-    "reward_velocity",
-    "reward_orientation",
-    "reward_energy",
-    "forward_velocity",
-    "energy",
-    "com_height",
-    "y_deviation",
-    "forward_distance",
-    "fell",
-    "nonfinite",
-)
+METRIC_NAMES = robot.METRIC_NAMES
 
 
 def home_qpos() -> np.ndarray:

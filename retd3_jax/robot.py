@@ -74,6 +74,20 @@ OBS_LAYOUT = {
 OBS_SIZE = 37
 ACTION_SIZE = 12
 
+# Per-step figures both simulators report (`state.metrics` in the MJX env).
+METRIC_NAMES = (
+    "reward_velocity",
+    "reward_orientation",
+    "reward_energy",
+    "forward_velocity",
+    "energy",
+    "com_height",
+    "y_deviation",
+    "forward_distance",
+    "fell",
+    "nonfinite",
+)
+
 
 def sdk_to_urdf(sdk, xp=np):
     return sdk * xp.asarray(MOTOR_DIRECTIONS) + xp.asarray(MOTOR_OFFSETS)

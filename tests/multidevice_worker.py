@@ -22,7 +22,7 @@ from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from toy_envs import PointMass  # noqa: E402
+from toy_envs import TOY_EPISODE_LENGTH, TOY_NUM_CHUNKS, TOY_NUM_EVAL, PointMass, toy_train_config  # noqa: E402
 
 from retd3_jax.agents import AgentConfig  # noqa: E402
 from retd3_jax.agents.off_policy import init_agent, update  # noqa: E402
@@ -30,19 +30,12 @@ from retd3_jax.agents.replay import Transition  # noqa: E402
 from retd3_jax.envs.wrappers import wrap_for_training  # noqa: E402
 from retd3_jax.training import DEVICE_AXIS, TrainConfig, make_evaluate, make_multi_seed  # noqa: E402
 
-EPISODE_LENGTH = 40
-NUM_EVAL = 128
+EPISODE_LENGTH = TOY_EPISODE_LENGTH
+NUM_EVAL = TOY_NUM_EVAL
 BASE_ENV = PointMass()
 POINT_MASS = wrap_for_training(BASE_ENV, EPISODE_LENGTH)
-# tests/test_training.py's run: there one device learns the task in these 8 chunks.
-CONFIG = TrainConfig(
-    agent=AgentConfig(hidden=(64, 64), batch_size=128, buffer_capacity=20_000, actor_lr=1e-3),
-    num_envs=32,
-    learning_starts=500,
-    updates_per_step=2,
-    steps_per_chunk=25,
-)
-NUM_CHUNKS = 8
+CONFIG = toy_train_config()
+NUM_CHUNKS = TOY_NUM_CHUNKS
 SEEDS = (0, 1)
 
 

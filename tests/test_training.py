@@ -2,7 +2,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from toy_envs import PointMass
+from toy_envs import TOY_EPISODE_LENGTH, TOY_NUM_CHUNKS, TOY_NUM_EVAL, PointMass, toy_train_config
 
 from retd3_jax.agents import AgentConfig
 from retd3_jax.envs.wrappers import wrap_for_training
@@ -10,18 +10,12 @@ from retd3_jax.training import TrainConfig, evaluate, make_multi_seed, make_pure
 
 # Compiling init / train_chunk / evaluate dominates CPU time, so every test below shares one
 # training run (and one compilation of each function) wherever it can.
-EPISODE_LENGTH = 40
-NUM_EVAL = 128
+EPISODE_LENGTH = TOY_EPISODE_LENGTH
+NUM_EVAL = TOY_NUM_EVAL
 BASE_ENV = PointMass()
 POINT_MASS = wrap_for_training(BASE_ENV, EPISODE_LENGTH)
-CONFIG = TrainConfig(
-    agent=AgentConfig(hidden=(64, 64), batch_size=128, buffer_capacity=20_000, actor_lr=1e-3),
-    num_envs=32,
-    learning_starts=500,
-    updates_per_step=2,
-    steps_per_chunk=25,
-)
-NUM_CHUNKS = 8
+CONFIG = toy_train_config()
+NUM_CHUNKS = TOY_NUM_CHUNKS
 SNAPSHOT_CHUNK = 2  # the multi-seed test compares against the single-seed run after this many chunks
 
 

@@ -65,3 +65,23 @@ class PointMass(Env):
     @property
     def backend(self) -> str:
         return "jax"
+
+
+def toy_train_config():
+    """The point-mass training run shared by tests/test_training.py and tests/multidevice_worker.py:
+    one device learns the task in 8 chunks of it."""
+    from retd3_jax.agents import AgentConfig
+    from retd3_jax.training import TrainConfig
+
+    return TrainConfig(
+        agent=AgentConfig(hidden=(64, 64), batch_size=128, buffer_capacity=20_000, actor_lr=1e-3),
+        num_envs=32,
+        learning_starts=500,
+        updates_per_step=2,
+        steps_per_chunk=25,
+    )
+
+
+TOY_EPISODE_LENGTH = 40
+TOY_NUM_EVAL = 128
+TOY_NUM_CHUNKS = 8

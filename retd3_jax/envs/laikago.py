@@ -30,18 +30,7 @@ from mujoco import mjx
 
 from retd3_jax import robot
 
-METRIC_NAMES = (
-    "reward_velocity",
-    "reward_orientation",
-    "reward_energy",
-    "forward_velocity",
-    "energy",
-    "com_height",
-    "y_deviation",
-    "forward_distance",
-    "fell",
-    "nonfinite",
-)
+METRIC_NAMES = robot.METRIC_NAMES
 
 
 def default_config() -> config_dict.ConfigDict:
