@@ -421,12 +421,17 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
     finally:
         signal.signal(signal.SIGTERM, old_handler)
         bar.close()
-    if checkpoints.latest_step() != env_steps:
+    # Ctrl-C inside a chunk leaves `ts` donated to the interrupted call: then the last periodic
+    # checkpoint is what survives.
+    intact = not any(getattr(x, "is_deleted", lambda: False)() for x in jax.tree.leaves(ts))
+    if intact and checkpoints.latest_step() != env_steps:
         checkpoints.save(ts, env_steps, {"wall_time": time.time() - t0})
+    last_checkpoint = checkpoints.latest_step()
     checkpoints.close()
     log.close()
     if stop["requested"]:
-        print(f"stopped at {env_steps:,} env steps; checkpoint saved. Continue with: python train.py --resume {run_dir}")
+        saved = f"last checkpoint at {last_checkpoint:,} env steps" if last_checkpoint is not None else "no checkpoint yet"
+        print(f"stopped at {env_steps:,} env steps; {saved}. Continue with: python train.py --resume {run_dir}")
         return {"stopped": True, "env_steps": env_steps}
 
     return finish(cfg, run_dir, env, ts, evaluate, eval_key, log.rows, time.time() - t0)

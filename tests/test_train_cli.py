@@ -168,3 +168,20 @@ def test_bad_checkpoints_are_clear_errors(finished_run, tmp_path, capsys):
     assert "no checkpoint" in capsys.readouterr().err
     assert train.main(["--resume", str(tmp_path / "nowhere")]) == 2
     assert "no config.json" in capsys.readouterr().err
+
+
+def test_sigterm_stops_after_the_chunk_with_a_checkpoint(tmp_path):
+    run = tmp_path / "t"
+    cmd = [sys.executable, str(ROOT / "train.py"), *SMALL, "--total-steps", "100000", "--eval-every", "100000",
+           "--checkpoint-every", "256", "--seeds", "0", "1", "--logdir", str(tmp_path), "--run-name", "t"]
+    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=os.environ.copy())
+    deadline = time.time() + 600
+    while not _checkpoint_steps(run) and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGTERM)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err[-2000:]
+    stopped = [line for line in out.splitlines() if line.startswith("stopped at")]
+    assert stopped and "--resume" in stopped[0]
+    steps = int(stopped[0].split()[2].replace(",", ""))
+    assert _checkpoint_steps(run)[-1] == steps  # the state at the stop is saved, not only the last periodic one
