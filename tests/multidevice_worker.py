@@ -22,7 +22,7 @@ from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from toy_envs import TOY_EPISODE_LENGTH, TOY_NUM_CHUNKS, TOY_NUM_EVAL, PointMass, toy_train_config  # noqa: E402
+from toy_envs import TOY_EPISODE_LENGTH, TOY_NUM_CHUNKS, TOY_NUM_EVAL, PointMass, count_primitive, toy_train_config  # noqa: E402
 
 from retd3_jax.agents import AgentConfig  # noqa: E402
 from retd3_jax.agents.off_policy import init_agent, update  # noqa: E402
@@ -38,17 +38,6 @@ CONFIG = toy_train_config()
 NUM_CHUNKS = TOY_NUM_CHUNKS
 SEEDS = (0, 1)
 
-
-def count_primitive(jaxpr, name: str) -> int:
-    n = 0
-    for eqn in jaxpr.eqns:
-        n += eqn.primitive.name == name
-        for param in eqn.params.values():
-            for sub in param if isinstance(param, (list, tuple)) else [param]:
-                sub = getattr(sub, "jaxpr", sub)
-                if hasattr(sub, "eqns"):
-                    n += count_primitive(sub, name)
-    return n
 
 
 def shard_spread(tree) -> float:

@@ -2,7 +2,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from toy_envs import TOY_EPISODE_LENGTH, TOY_NUM_CHUNKS, TOY_NUM_EVAL, PointMass, toy_train_config
+from toy_envs import TOY_EPISODE_LENGTH, TOY_NUM_CHUNKS, TOY_NUM_EVAL, PointMass, count_primitive, toy_train_config
 
 from retd3_jax.agents import AgentConfig
 from retd3_jax.envs.wrappers import wrap_for_training
@@ -142,18 +142,6 @@ def test_multi_seed_vmapped_run_matches_single_seed(run):
         np.testing.assert_allclose(got, want, rtol=1e-4, atol=1e-5)
     assert max(float(np.max(np.abs(a - b))) for a, b in zip(same_seed, other_seed)) > 1e-2
 
-
-def count_primitive(jaxpr, name):
-    """Occurrences of a primitive in a jaxpr, nested jaxprs (scan bodies, cond branches, jit) included."""
-    n = 0
-    for eqn in jaxpr.eqns:
-        n += eqn.primitive.name == name
-        for param in eqn.params.values():
-            for sub in param if isinstance(param, (list, tuple)) else [param]:
-                sub = getattr(sub, "jaxpr", sub)
-                if hasattr(sub, "eqns"):
-                    n += count_primitive(sub, name)
-    return n
 
 
 def test_multi_seed_keeps_real_branches():

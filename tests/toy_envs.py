@@ -85,3 +85,16 @@ def toy_train_config():
 TOY_EPISODE_LENGTH = 40
 TOY_NUM_EVAL = 128
 TOY_NUM_CHUNKS = 8
+
+
+def count_primitive(jaxpr, name: str) -> int:
+    """Occurrences of a primitive in a jaxpr, nested jaxprs (scan bodies, cond branches, jit) included."""
+    n = 0
+    for eqn in jaxpr.eqns:
+        n += eqn.primitive.name == name
+        for param in eqn.params.values():
+            for sub in param if isinstance(param, (list, tuple)) else [param]:
+                sub = getattr(sub, "jaxpr", sub)
+                if hasattr(sub, "eqns"):
+                    n += count_primitive(sub, name)
+    return n
