@@ -38,6 +38,26 @@ def json_dict(text: str) -> dict:
     return value
 
 
+def positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
+    if not value > 0:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+    return value
+
+
+def non_negative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}") from None
+    if not value >= 0:
+        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
+    return value
+
+
 def positive_int(text: str) -> int:
     return _integer(text, 1)
 
@@ -72,6 +92,16 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--buffer-size", type=positive_int, default=None, help="replay capacity in transitions (default 1e6)")
     p.add_argument("--steps-per-chunk", type=positive_int, default=None, help="batched env steps per compiled chunk (default: derived)")
     p.add_argument("--hidden", type=positive_int, nargs="+", default=None, help="hidden layer sizes (default 256 256)")
+    hp = p.add_argument_group("agent hyperparameters (defaults: the paper's Table 3 and TD3's usual values)")
+    hp.add_argument("--actor-lr", type=positive_float, default=None, help="actor Adam learning rate (default 3e-4)")
+    hp.add_argument("--critic-lr", type=positive_float, default=None, help="critic Adam learning rate (default 3e-3)")
+    hp.add_argument("--gamma", type=non_negative_float, default=None, help="discount, in [0, 1] (default 0.99)")
+    hp.add_argument("--tau", type=positive_float, default=None, help="soft target update rate, in (0, 1] (default 0.005)")
+    hp.add_argument("--policy-delay", type=positive_int, default=None, help="critic updates per actor update (default 2)")
+    hp.add_argument("--exploration-noise", type=non_negative_float, default=None,
+                    help="std of the Gaussian exploration noise on the [-1, 1] action (default 0.1)")
+    hp.add_argument("--target-noise", type=non_negative_float, default=None, help="target smoothing sigma (default 0.2)")
+    hp.add_argument("--target-noise-clip", type=non_negative_float, default=None, help="target smoothing clip c (default 0.5)")
     p.add_argument("--env-config", type=json_dict, default=None, dest="env", metavar="JSON",
                    help='LaikagoWalk config overrides, e.g. \'{"episode_length": 300, "reward": {"velocity_scale": 250}}\'')
     p.add_argument("--no-progress", dest="progress", action="store_false", default=None, help="no progress bar")

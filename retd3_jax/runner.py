@@ -102,6 +102,16 @@ def validate(cfg: dict[str, Any]) -> None:
                  "eval_every", "eval_episodes", "checkpoint_every", "policy_delay"):
         if not isinstance(cfg[name], int) or cfg[name] <= 0:
             raise ValueError(f"{flag(name)} must be a positive integer, got {cfg[name]!r}")
+    for name in ("actor_lr", "critic_lr", "tau"):
+        if not cfg[name] > 0:
+            raise ValueError(f"{flag(name)} must be > 0, got {cfg[name]!r}")
+    if not 0 < cfg["tau"] <= 1:
+        raise ValueError(f"{flag('tau')} must be in (0, 1], got {cfg['tau']!r}")
+    if not 0 <= cfg["gamma"] <= 1:
+        raise ValueError(f"{flag('gamma')} must be in [0, 1], got {cfg['gamma']!r}")
+    for name in ("exploration_noise", "target_noise", "target_noise_clip"):
+        if not cfg[name] >= 0:
+            raise ValueError(f"{flag(name)} must be >= 0, got {cfg[name]!r}")
     if cfg["learning_starts"] < 0:
         raise ValueError(f"{flag('learning_starts')} must be >= 0, got {cfg['learning_starts']}")
     if cfg["algo"] == "retd3" and cfg["n_critics"] < 2:

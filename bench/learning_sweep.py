@@ -1,0 +1,91 @@
+"""Run several `train.py` configurations one after another and tabulate their evaluation curves.
+
+    python -m bench.learning_sweep --out DIR --run base "--num-envs 4096 --total-steps 2e7" \
+                                             --run ratio64 "--num-envs 4096 --updates-per-step 64"
+
+Each `--run NAME ARGS` is one `train.py` process (own compile, own run directory DIR/NAME) with
+`--no-progress` and a large `--checkpoint-every` added unless ARGS sets them. After each run its
+checkpoints are deleted (the policy files and metrics stay) and DIR/sweep.json is rewritten, so a
+sweep cut off part way keeps every finished run. Printed per run: wall clock, and per evaluation
+env steps, return, episode length and forward distance (mean over seeds). Used for the learning
+experiments in docs/training.md; runs on the CPU at toy size (tests/test_bench_learning.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import math
+import shlex
+import shutil
+import subprocess
+import sys
+import time
+from collections import defaultdict
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+EVAL_COLUMNS = ("eval_return", "eval_length", "eval_forward_distance", "eval_y_deviation", "eval_com_band")
+
+
+def eval_curve(metrics_csv: Path) -> list[dict]:
+    """Per evaluation: env_steps and each EVAL_COLUMNS value averaged over seeds."""
+    by_step: dict[int, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
+    with open(metrics_csv, newline="") as f:
+        for row in csv.DictReader(f):  # one row per report and seed
+            for k in EVAL_COLUMNS:
+                if row.get(k) not in (None, "") and math.isfinite(float(row[k])):
+                    by_step[int(float(row["env_steps"]))][k].append(float(row[k]))
+    return [{"env_steps": step, **{k: sum(v) / len(v) for k, v in cols.items()}}
+            for step, cols in sorted(by_step.items())]
+
+
+def run_one(name: str, args: list[str], out: Path, timeout: float) -> dict:
+    if "--checkpoint-every" not in args:
+        args = args + ["--checkpoint-every", "1e9"]
+    if "--no-progress" not in args:
+        args = args + ["--no-progress"]
+    cmd = [sys.executable, str(ROOT / "train.py"), *args, "--logdir", str(out), "--run-name", name]
+    print(f"== {name}: {shlex.join(cmd[1:])}", flush=True)
+    start = time.time()
+    try:
+        rc = subprocess.run(cmd, cwd=ROOT, timeout=timeout).returncode
+    except subprocess.TimeoutExpired:
+        rc = "timeout"
+    wall = time.time() - start
+    run_dir = out / name
+    shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
+    curve = eval_curve(run_dir / "metrics.csv") if (run_dir / "metrics.csv").is_file() else []
+    summary = {}
+    if (run_dir / "summary.json").is_file():
+        summary = json.loads((run_dir / "summary.json").read_text())
+    result = {"name": name, "args": args, "rc": rc, "wall_s": round(wall, 1), "curve": curve, "summary": summary}
+    print(f"-- {name}: rc {rc}, {wall:.0f} s")
+    for p in curve:
+        print("   {env_steps:>10}  return {r:8.1f}  length {l:5.0f}  distance {d:5.2f} m".format(
+            env_steps=p["env_steps"], r=p.get("eval_return", float("nan")), l=p.get("eval_length", float("nan")),
+            d=p.get("eval_forward_distance", float("nan"))), flush=True)
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--out", type=Path, required=True, help="parent folder of the run directories")
+    p.add_argument("--run", nargs=2, action="append", metavar=("NAME", "ARGS"), required=True,
+                   help="a run name and its train.py arguments as one string")
+    p.add_argument("--timeout", type=float, default=3600.0, help="seconds per run before it is killed")
+    args = p.parse_args(argv)
+    names = [name for name, _ in args.run]
+    if len(set(names)) != len(names):
+        p.error(f"--run names must be distinct, got {names}")
+    args.out.mkdir(parents=True, exist_ok=True)
+    results = []
+    for name, run_args in args.run:
+        results.append(run_one(name, shlex.split(run_args), args.out, args.timeout))
+        (args.out / "sweep.json").write_text(json.dumps(results, indent=1))
+    return 0 if all(r["rc"] == 0 for r in results) else 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())
