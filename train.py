@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Train a Laikago gait with RE-TD3 on thousands of batched MJX envs.
 
-    python train.py --num-envs 512                       # RE-TD3, N=4, 1M env steps
+    python train.py --num-envs 512                       # RE-TD3, N=4, 25M env steps
     python train.py --preset paper --seeds 0 1 2         # Table 3 literally: one env, batch 256
     python train.py --resume runs/retd3_20261213-120000  # continue a killed run
 
@@ -67,14 +67,14 @@ def non_negative_int(text: str) -> int:
 
 
 def parser() -> argparse.ArgumentParser:
-    from retd3_jax.agents.off_policy import ALGORITHMS
+    from retd3_jax.runner import ALGORITHM_NAMES
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--algo", choices=sorted(ALGORITHMS), default=None, help="algorithm (default retd3)")
-    p.add_argument("--n-critics", type=int, default=None, help="critics in the ensemble, N >= 2 (default 4; td3: 2)")
+    p.add_argument("--algo", choices=ALGORITHM_NAMES, default=None, help="algorithm (default retd3)")
+    p.add_argument("--n-critics", type=int, default=None, help="critics in the ensemble, N >= 2 for retd3 (default 4; td3 and sac: 2, ddpg: 1)")
     p.add_argument("--num-envs", type=positive_int, default=None, help="parallel envs per seed (default 512; paper preset 1)")
     p.add_argument("--total-steps", type=positive_int, default=None,
-                   help="env steps (transitions) per seed, rounded up to whole reports (default 1e6)")
+                   help="env steps (transitions) per seed, rounded up to whole reports (default 2.5e7; paper preset 1e6)")
     p.add_argument("--seeds", type=int, nargs="+", default=None, help="seeds trained side by side in one jit (default 0)")
     p.add_argument("--preset", choices=["parallel", "paper"], default=None,
                    help="parallel (default): batch and updates scaled to --num-envs; paper: Table 3 literally")
@@ -82,9 +82,9 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--run-name", default=None, help="run directory name (default <algo>_<date>-<time>)")
     p.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR",
                    help="continue the run in RUN_DIR from its last checkpoint (its saved config is used)")
-    p.add_argument("--eval-every", type=positive_int, default=None, help="env steps between evaluations (default 1e5)")
+    p.add_argument("--eval-every", type=positive_int, default=None, help="env steps between evaluations (default total/25)")
     p.add_argument("--eval-episodes", type=positive_int, default=None, help="deterministic episodes per evaluation and seed (default 4)")
-    p.add_argument("--checkpoint-every", type=positive_int, default=None, help="env steps between checkpoints (default 2e5)")
+    p.add_argument("--checkpoint-every", type=positive_int, default=None, help="env steps between checkpoints (default total/10)")
     p.add_argument("--save-buffer", action="store_true", default=None, help="include the replay buffer in checkpoints")
     p.add_argument("--batch-size", type=positive_int, default=None, help="gradient batch (default: preset)")
     p.add_argument("--updates-per-step", type=positive_int, default=None, help="gradient updates per batched env step (default: preset)")
@@ -94,7 +94,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--hidden", type=positive_int, nargs="+", default=None, help="hidden layer sizes (default 256 256)")
     hp = p.add_argument_group("agent hyperparameters (defaults: the paper's Table 3 and TD3's usual values)")
     hp.add_argument("--actor-lr", type=positive_float, default=None, help="actor Adam learning rate (default 3e-4)")
-    hp.add_argument("--critic-lr", type=positive_float, default=None, help="critic Adam learning rate (default 3e-3)")
+    hp.add_argument("--critic-lr", type=positive_float, default=None,
+                    help="critic Adam learning rate (default 3e-4; paper preset 3e-3, Table 3)")
     hp.add_argument("--gamma", type=non_negative_float, default=None, help="discount, in [0, 1] (default 0.99)")
     hp.add_argument("--tau", type=positive_float, default=None, help="soft target update rate, in (0, 1] (default 0.005)")
     hp.add_argument("--policy-delay", type=positive_int, default=None, help="critic updates per actor update (default 2)")
@@ -102,8 +103,20 @@ def parser() -> argparse.ArgumentParser:
                     help="std of the Gaussian exploration noise on the [-1, 1] action (default 0.1)")
     hp.add_argument("--target-noise", type=non_negative_float, default=None, help="target smoothing sigma (default 0.2)")
     hp.add_argument("--target-noise-clip", type=non_negative_float, default=None, help="target smoothing clip c (default 0.5)")
+    hp.add_argument("--alpha", type=positive_float, default=None, help="SAC entropy temperature (default 0.2, the paper's)")
+    hp.add_argument("--auto-alpha", action="store_true", default=None,
+                    help="SAC: learn the temperature towards entropy -act_dim, starting from --alpha")
+    pp = p.add_argument_group("PPO (--algo ppo; it shares --actor-lr as its learning rate, --gamma and --hidden)")
+    pp.add_argument("--ppo-unroll-length", type=positive_int, default=None, help="env steps per env per rollout (default 32)")
+    pp.add_argument("--ppo-num-minibatches", type=positive_int, default=None, help="minibatches per epoch (default 8)")
+    pp.add_argument("--ppo-update-epochs", type=positive_int, default=None, help="epochs per rollout (default 4)")
+    pp.add_argument("--ppo-gae-lambda", type=non_negative_float, default=None, help="GAE lambda, in [0, 1] (default 0.95)")
+    pp.add_argument("--ppo-clip-eps", type=positive_float, default=None, help="surrogate clip epsilon (default 0.2)")
+    pp.add_argument("--ppo-entropy-coef", type=non_negative_float, default=None, help="entropy bonus weight (default 0)")
     p.add_argument("--env-config", type=json_dict, default=None, dest="env", metavar="JSON",
                    help='LaikagoWalk config overrides, e.g. \'{"episode_length": 300, "reward": {"velocity_scale": 250}}\'')
+    p.add_argument("--snapshots", action="store_true", default=None,
+                   help="export every seed's policy at every evaluation to RUN_DIR/snapshots/")
     p.add_argument("--no-progress", dest="progress", action="store_false", default=None, help="no progress bar")
     return p
 

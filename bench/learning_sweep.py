@@ -4,8 +4,8 @@
                                              --run ratio64 "--num-envs 4096 --updates-per-step 64"
 
 Each `--run NAME ARGS` is one `train.py` process (own compile, own run directory DIR/NAME) with
-`--no-progress` and a large `--checkpoint-every` added unless ARGS sets them. After each run its
-checkpoints are deleted (the policy files and metrics stay) and DIR/sweep.json is rewritten, so a
+`--no-progress` and a large `--checkpoint-every` added unless ARGS sets them. After each run all but
+its KEEP files are deleted (checkpoints, TensorBoard, per-seed policies) and DIR/sweep.json is rewritten, so a
 sweep cut off part way keeps every finished run. Printed per run: wall clock, and per evaluation
 env steps, return, episode length and forward distance (mean over seeds). Used for the learning
 experiments in docs/training.md; runs on the CPU at toy size (tests/test_bench_learning.py).
@@ -26,15 +26,18 @@ from collections import defaultdict
 from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
+KEEP = ("config.json", "metrics.csv", "summary.json", "policy.npz", "final_eval.npz")
 EVAL_COLUMNS = ("eval_return", "eval_length", "eval_forward_distance", "eval_y_deviation", "eval_com_band")
 
 
 def eval_curve(metrics_csv: Path) -> list[dict]:
-    """Per evaluation: env_steps and each EVAL_COLUMNS value averaged over seeds."""
+    """Per evaluation: env_steps, wall_time (s since launch) and each EVAL_COLUMNS value, averaged over seeds."""
     by_step: dict[int, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
     with open(metrics_csv, newline="") as f:
         for row in csv.DictReader(f):  # one row per report and seed
-            for k in EVAL_COLUMNS:
+            if row.get("eval_return") in (None, ""):
+                continue
+            for k in EVAL_COLUMNS + ("wall_time",):
                 if row.get(k) not in (None, "") and math.isfinite(float(row[k])):
                     by_step[int(float(row["env_steps"]))][k].append(float(row[k]))
     return [{"env_steps": step, **{k: sum(v) / len(v) for k, v in cols.items()}}
@@ -55,7 +58,9 @@ def run_one(name: str, args: list[str], out: Path, timeout: float) -> dict:
         rc = "timeout"
     wall = time.time() - start
     run_dir = out / name
-    shutil.rmtree(run_dir / "checkpoints", ignore_errors=True)
+    for path in run_dir.iterdir() if run_dir.is_dir() else ():
+        if path.name not in KEEP:  # few small files: the device tool returns a limited number
+            shutil.rmtree(path) if path.is_dir() else path.unlink()
     curve = eval_curve(run_dir / "metrics.csv") if (run_dir / "metrics.csv").is_file() else []
     summary = {}
     if (run_dir / "summary.json").is_file():

@@ -110,7 +110,7 @@ def main() -> None:
             results.append({"num_envs": n, "error": f"exit {proc.returncode}"})
             continue
         r = json.loads(lines[-1][len("RESULT "):])
-        compiled = [l for l in proc.stdout.splitlines() if l.startswith("compiled the training chunk in")]
+        compiled = [l for l in proc.stdout.splitlines() if l.startswith("compiled the training chunk")]
         r["compile_s"] = float(compiled[-1].split()[-2]) if compiled else None
         results.append(r)
         print(f"num_envs {n}: {r['env_steps_per_s']:,.0f} env steps/s, compile {r['compile_s']} s, {r['wall_clock_s']:.1f} s wall clock, "

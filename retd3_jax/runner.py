@@ -10,6 +10,8 @@ Run directory:
   tb/                the same metrics for TensorBoard
   checkpoints/       orbax checkpoints of the full training state (replay buffer if --save-buffer)
   policy.npz         the final policy of the first seed (policy_seed<S>.npz for every seed)
+  snapshots/         with --snapshots: every seed's policy at every evaluation,
+                     policy_seed<S>_<env steps>.npz (gait snapshots, learning-curve replays)
   final_eval.npz     per-step traces of the final evaluation episodes (com_height, y_deviation, ...)
   reward_curve.png   evaluation and training return against env steps
   summary.json       the end-of-run summary that is also printed
@@ -17,10 +19,12 @@ Run directory:
 
 from __future__ import annotations
 
+import concurrent.futures
 import csv
 import dataclasses
 import json
 import math
+import shutil
 import signal
 import time
 from pathlib import Path
@@ -33,13 +37,25 @@ import numpy as np
 from retd3_jax import envs, policy_file
 from retd3_jax.agents.off_policy import ALGORITHMS, AgentConfig
 from retd3_jax.training import TrainConfig, make_evaluate, make_multi_seed
+from retd3_jax.agents.ppo import PPOConfig
+from retd3_jax.ppo_training import PPOTrainConfig, make_ppo_multi_seed
 
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
 PRESETS = ("parallel", "paper")
 # A resumed run may change only how long it goes on and how often it reports.
-RESUMABLE_CHANGES = ("total_steps", "eval_every", "checkpoint_every", "progress")
-REPLAY_RATIO = 16  # parallel preset: gradient samples per collected transition
+RESUMABLE_CHANGES = ("total_steps", "eval_every", "checkpoint_every", "progress", "snapshots")
+SNAPSHOT_DIR = "snapshots"
+SNAPSHOT_PATTERN = "policy_seed{seed}_{env_steps:010d}.npz"
+# PPO's own hyperparameters (config keys ppo_<name>); lr, gamma and hidden are shared with the others.
+PPO_KEYS = ("unroll_length", "num_minibatches", "update_epochs", "gae_lambda", "clip_eps", "entropy_coef")
+ALGORITHM_NAMES = tuple(sorted(ALGORITHMS)) + ("ppo",)  # off-policy core + PPO
+FIXED_CRITICS = {"td3": 2, "sac": 2, "ddpg": 1, "ppo": 1}  # ppo: its one value network  # algorithms whose critic count is part of their definition
+REPLAY_RATIO = 16
+PARALLEL_CRITIC_LR = 3e-4
+PARALLEL_TOTAL_STEPS = 25_000_000
+EVALUATIONS_PER_RUN = 25  # default eval_every = total_steps / 25
+CHECKPOINTS_PER_RUN = 10  # default checkpoint_every = total_steps / 10  # parallel preset: gradient samples per collected transition
 
 
 class RunError(RuntimeError):
@@ -56,10 +72,11 @@ def defaults() -> dict[str, Any]:
     return dict(
         algo="retd3", n_critics=a.n_critics, num_envs=512, total_steps=1_000_000, seeds=[0], preset="parallel",
         batch_size=None, updates_per_step=None, learning_starts=10_000, buffer_size=a.buffer_capacity,
-        steps_per_chunk=None, eval_every=100_000, eval_episodes=4, checkpoint_every=200_000, save_buffer=False,
+        steps_per_chunk=None, eval_every=None, eval_episodes=4, checkpoint_every=None, save_buffer=False,
         hidden=list(a.hidden), actor_lr=a.actor_lr, critic_lr=a.critic_lr, gamma=a.gamma, tau=a.tau,
         policy_delay=a.policy_delay, exploration_noise=a.exploration_noise, target_noise=a.target_noise,
-        target_noise_clip=a.target_noise_clip, env={}, progress=True,
+        target_noise_clip=a.target_noise_clip, alpha=a.alpha, auto_alpha=a.auto_alpha, env={}, progress=True,
+        snapshots=False, **{f"ppo_{k}": getattr(PPOConfig(), k) for k in PPO_KEYS},
     )
 
 
@@ -73,11 +90,19 @@ def resolve_config(overrides: dict[str, Any]) -> dict[str, Any]:
         raise ValueError(f"--preset must be one of {PRESETS}, got {preset!r}")
     cfg = defaults()
     if preset == "paper":
-        # Table 3 literally: one env, batch 256, one gradient update per env step.
-        cfg.update(num_envs=1, batch_size=256, updates_per_step=1)
+        # Table 3 literally: one env, batch 256, one gradient update per env step, 1M env steps.
+        cfg.update(num_envs=1, batch_size=256, updates_per_step=1, total_steps=1_000_000)
+    else:
+        # Measured on the H100 (docs/training.md, "Learning on the GPU"): with batches of 4096 the
+        # paper's critic lr 3e-3 learned slower than 3e-4, and 1M env steps (~4k updates) are far
+        # too few; at 4096 envs, 25M env steps (~100k updates) took one run to full-length episodes.
+        cfg.update(critic_lr=PARALLEL_CRITIC_LR, total_steps=PARALLEL_TOTAL_STEPS)
     cfg.update({k: v for k, v in overrides.items() if v is not None})
-    if cfg["algo"] == "td3" and "n_critics" not in overrides:
-        cfg["n_critics"] = 2
+    algo = cfg["algo"]
+    if overrides.get("n_critics") is None and algo in FIXED_CRITICS:
+        cfg["n_critics"] = FIXED_CRITICS[algo]
+    if overrides.get("policy_delay") is None and algo in ("ddpg", "sac"):
+        cfg["policy_delay"] = 1  # delayed policy updates are TD3's; DDPG and SAC update every step
     n = cfg["num_envs"]
     if cfg["batch_size"] is None:
         # Large batches keep the GPU busy; fewer, larger updates than Table 3 per collected
@@ -85,6 +110,10 @@ def resolve_config(overrides: dict[str, Any]) -> dict[str, Any]:
         cfg["batch_size"] = int(min(4096, max(256, 2 * n)))
     if cfg["updates_per_step"] is None:
         cfg["updates_per_step"] = max(1, math.ceil(REPLAY_RATIO * n / cfg["batch_size"]))
+    if cfg["eval_every"] is None:
+        cfg["eval_every"] = max(1, cfg["total_steps"] // EVALUATIONS_PER_RUN)
+    if cfg["checkpoint_every"] is None:
+        cfg["checkpoint_every"] = max(1, cfg["total_steps"] // CHECKPOINTS_PER_RUN)
     if cfg["steps_per_chunk"] is None:
         report = min(cfg["eval_every"], cfg["checkpoint_every"], max(cfg["total_steps"] // 20, n))
         cfg["steps_per_chunk"] = max(1, report // n)
@@ -96,8 +125,8 @@ def validate(cfg: dict[str, Any]) -> None:
     def flag(name):
         return "--" + name.replace("_", "-")
 
-    if cfg["algo"] not in ALGORITHMS:
-        raise ValueError(f"{flag('algo')}: unknown algorithm {cfg['algo']!r}; available: {sorted(ALGORITHMS)}")
+    if cfg["algo"] not in ALGORITHM_NAMES:
+        raise ValueError(f"{flag('algo')}: unknown algorithm {cfg['algo']!r}; available: {list(ALGORITHM_NAMES)}")
     for name in ("num_envs", "total_steps", "batch_size", "updates_per_step", "buffer_size", "steps_per_chunk",
                  "eval_every", "eval_episodes", "checkpoint_every", "policy_delay"):
         if not isinstance(cfg[name], int) or cfg[name] <= 0:
@@ -116,8 +145,11 @@ def validate(cfg: dict[str, Any]) -> None:
         raise ValueError(f"{flag('learning_starts')} must be >= 0, got {cfg['learning_starts']}")
     if cfg["algo"] == "retd3" and cfg["n_critics"] < 2:
         raise ValueError(f"{flag('n_critics')} must be >= 2 for retd3 (it draws a pair of critics), got {cfg['n_critics']}")
-    if cfg["algo"] == "td3" and cfg["n_critics"] != 2:
-        raise ValueError(f"{flag('n_critics')}: td3 uses exactly 2 critics, got {cfg['n_critics']}")
+    if cfg["algo"] in FIXED_CRITICS and cfg["n_critics"] != FIXED_CRITICS[cfg["algo"]]:
+        raise ValueError(f"{flag('n_critics')}: {cfg['algo']} uses exactly {FIXED_CRITICS[cfg['algo']]} "
+                         f"critic(s), got {cfg['n_critics']}")
+    if not cfg["alpha"] > 0:
+        raise ValueError(f"{flag('alpha')} must be > 0, got {cfg['alpha']!r}")
     if cfg["batch_size"] > cfg["buffer_size"]:
         raise ValueError(f"{flag('batch_size')} {cfg['batch_size']} is larger than {flag('buffer_size')} {cfg['buffer_size']}")
     if cfg["num_envs"] > cfg["buffer_size"]:
@@ -126,10 +158,41 @@ def validate(cfg: dict[str, Any]) -> None:
         raise ValueError(f"{flag('seeds')} must be distinct integers, got {cfg['seeds']}")
     if not cfg["hidden"] or min(cfg["hidden"]) <= 0:
         raise ValueError(f"{flag('hidden')} sizes must be positive, got {cfg['hidden']}")
+    if cfg["algo"] == "ppo":
+        for name in ("ppo_unroll_length", "ppo_num_minibatches", "ppo_update_epochs"):
+            if not isinstance(cfg[name], int) or cfg[name] <= 0:
+                raise ValueError(f"{flag(name)} must be a positive integer, got {cfg[name]!r}")
+        samples = cfg["num_envs"] * cfg["ppo_unroll_length"]
+        if samples % cfg["ppo_num_minibatches"]:
+            raise ValueError(f"{flag('num_envs')} x {flag('ppo_unroll_length')} = {samples} samples per rollout "
+                             f"do not split into {flag('ppo_num_minibatches')} {cfg['ppo_num_minibatches']} equal minibatches")
+        if jax.device_count() > 1:
+            raise ValueError(f"{flag('algo')} ppo runs on one device for now; jax sees {jax.device_count()} "
+                             "(restrict it, e.g. CUDA_VISIBLE_DEVICES=0)")
+        try:
+            ppo_config(cfg)
+        except ValueError as e:
+            raise ValueError(f"PPO hyperparameters: {e}") from None
     ndev = jax.device_count()
     if cfg["num_envs"] % ndev:
         raise ValueError(f"{flag('num_envs')} {cfg['num_envs']} does not divide across {ndev} devices")
     envs.make("LaikagoWalk", **cfg["env"])  # refuses unknown or invalid env overrides
+
+
+def ppo_config(cfg: dict[str, Any]) -> PPOTrainConfig:
+    """The PPO run of `cfg`: a chunk is about `steps_per_chunk` batched env steps, in whole rollouts."""
+    pcfg = PPOConfig(lr=cfg["actor_lr"], gamma=cfg["gamma"], hidden=tuple(cfg["hidden"]),
+                     **{k: cfg[f"ppo_{k}"] for k in PPO_KEYS})
+    iterations = max(1, round(cfg["steps_per_chunk"] / pcfg.unroll_length))
+    return PPOTrainConfig(ppo=pcfg, num_envs=cfg["num_envs"], iterations_per_chunk=iterations)
+
+
+def make_trainer(cfg: dict[str, Any], wrapped_env) -> tuple[Any, Any, int]:
+    """(init, train_chunk, transitions per chunk and seed) for the run's algorithm."""
+    if cfg["algo"] == "ppo":
+        pcfg = ppo_config(cfg)
+        return (*make_ppo_multi_seed(wrapped_env, pcfg), pcfg.transitions_per_chunk)
+    return (*make_multi_seed(wrapped_env, train_config(cfg)), cfg["num_envs"] * cfg["steps_per_chunk"])
 
 
 def train_config(cfg: dict[str, Any]) -> TrainConfig:
@@ -138,7 +201,7 @@ def train_config(cfg: dict[str, Any]) -> TrainConfig:
         gamma=cfg["gamma"], tau=cfg["tau"], batch_size=cfg["batch_size"], buffer_capacity=cfg["buffer_size"],
         policy_delay=cfg["policy_delay"], target_noise=cfg["target_noise"],
         target_noise_clip=cfg["target_noise_clip"], exploration_noise=cfg["exploration_noise"],
-        hidden=tuple(cfg["hidden"]),
+        hidden=tuple(cfg["hidden"]), alpha=cfg["alpha"], auto_alpha=cfg["auto_alpha"],
     )
     return TrainConfig(agent=agent, num_envs=cfg["num_envs"], learning_starts=cfg["learning_starts"],
                        updates_per_step=cfg["updates_per_step"], steps_per_chunk=cfg["steps_per_chunk"])
@@ -367,12 +430,11 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
             raise RunError(f"{run_dir} already holds a run; pass --resume {run_dir} to continue it, or another --logdir/--run-name")
     (run_dir / CONFIG_FILE).write_text(json.dumps(cfg, indent=2) + "\n")
 
-    tcfg = train_config(cfg)
     env = envs.make("LaikagoWalk", **cfg["env"])
     episode_length = env.config.episode_length
     wrapped = envs.wrap_for_training(env, episode_length)
     seeds = list(cfg["seeds"])
-    init, train_chunk = make_multi_seed(wrapped, tcfg)
+    init, train_chunk, per_chunk = make_trainer(cfg, wrapped)
     evaluate = jax.jit(jax.vmap(make_evaluate(env, cfg["eval_episodes"], episode_length)))
 
     checkpoints = Checkpoints(run_dir / "checkpoints", cfg["save_buffer"])
@@ -387,12 +449,11 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
         print(f"resumed {run_dir} at {start_step:,} env steps")
     log = MetricsLog(run_dir, start_step if resume else None)
 
-    per_chunk = cfg["num_envs"] * cfg["steps_per_chunk"]
     env_steps = int(np.asarray(ts.env_steps)[0])
     total = cfg["total_steps"]
     next_eval = (env_steps // cfg["eval_every"] + 1) * cfg["eval_every"]
     next_ckpt = (env_steps // cfg["checkpoint_every"] + 1) * cfg["checkpoint_every"]
-    eval_key = jax.random.PRNGKey(10_000 + seeds[0])
+    eval_key = evaluation_key(seeds)
     latest_eval = float("nan")
 
     stop = {"requested": False}
@@ -402,8 +463,14 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
 
     old_handler = signal.signal(signal.SIGTERM, request_stop)
     compile_start = time.time()
-    train_chunk = train_chunk.lower(ts).compile()
-    print(f"compiled the training chunk in {time.time() - compile_start:.1f} s")
+    # XLA compiles outside the GIL: building the evaluation beside the chunk saves its whole
+    # compile time (on the GPU about as long as the chunk's) from the wall clock.
+    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+        eval_keys = jax.random.split(eval_key, len(seeds))
+        evaluate_compiling = pool.submit(lambda: evaluate.lower(ts.agent.actor_params, eval_keys).compile())
+        train_chunk = train_chunk.lower(ts).compile()
+        evaluate = evaluate_compiling.result()
+    print(f"compiled the training chunk and the evaluation in {time.time() - compile_start:.1f} s")
     bar = _progress(cfg["progress"], total, env_steps)
     t0 = launch - host["wall_time"]
     try:
@@ -419,6 +486,8 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
                 for r, e in zip(rows, ev):
                     r.update(e)
                 latest_eval = float(np.mean([e["eval_return"] for e in ev]))
+                if cfg["snapshots"]:
+                    export_policies(cfg, env, ts, ev, run_dir / SNAPSHOT_DIR, SNAPSHOT_PATTERN)
                 next_eval += cfg["eval_every"]
             log.add(env_steps, rows, seeds)
             if env_steps >= next_ckpt:
@@ -447,6 +516,25 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
     return finish(cfg, run_dir, env, ts, evaluate, eval_key, log.rows, time.time() - t0)
 
 
+def export_policies(cfg, env, ts, per_seed_eval, directory: Path, pattern: str) -> list[Path]:
+    """One policy file per seed, named by `pattern` (fields: seed, env_steps); returns the paths."""
+    spec = policy_file.task_spec(env.config)
+    directory.mkdir(parents=True, exist_ok=True)
+    paths = []
+    for i, seed in enumerate(cfg["seeds"]):
+        params = jax.tree.map(lambda x: np.asarray(x)[i], ts.agent.actor_params)
+        steps = int(np.asarray(ts.env_steps)[i])
+        extra = {"algo": cfg["algo"], "seed": seed, "env_steps": steps, "eval_return": per_seed_eval[i]["eval_return"]}
+        paths.append(policy_file.save(directory / pattern.format(seed=seed, env_steps=steps), params, spec, extra))
+    return paths
+
+
+def evaluation_key(seeds: list[int]) -> jax.Array:
+    """The key of every evaluation of a run on `seeds`: split over the seeds, then (inside
+    `make_evaluate`) over the episodes, so each evaluation replays the same start states."""
+    return jax.random.PRNGKey(10_000 + list(seeds)[0])
+
+
 def finish(cfg, run_dir: Path, env, ts, evaluate, eval_key, rows, wall_time: float) -> dict[str, Any]:
     seeds = list(cfg["seeds"])
     result = evaluate(ts.agent.actor_params, jax.random.split(eval_key, len(seeds)))
@@ -455,16 +543,10 @@ def finish(cfg, run_dir: Path, env, ts, evaluate, eval_key, rows, wall_time: flo
     np.savez_compressed(run_dir / "final_eval.npz", seeds=np.array(seeds), returns=r.returns, lengths=r.lengths,
                         rewards=r.rewards, alive=r.alive, **{f"metric_{k}": v for k, v in r.metrics.items()})
 
-    spec = policy_file.task_spec(env.config)
-    for i, seed in enumerate(seeds):
-        params = jax.tree.map(lambda x: np.asarray(x)[i], ts.agent.actor_params)
-        extra = {"algo": cfg["algo"], "seed": seed, "env_steps": int(np.asarray(ts.env_steps)[i]),
-                 "eval_return": per_seed[i]["eval_return"]}
-        policy_file.save(run_dir / f"policy_seed{seed}.npz", params, spec, extra)
-        if i == 0:
-            policy_file.save(run_dir / policy_file.POLICY_FILENAME, params, spec, extra)
+    paths = export_policies(cfg, env, ts, per_seed, run_dir, "policy_seed{seed}.npz")
+    shutil.copyfile(paths[0], run_dir / policy_file.POLICY_FILENAME)
 
-    reward_curve_png(rows, run_dir / "reward_curve.png", f"{cfg['algo']} (N={cfg['n_critics']}), seeds {seeds}")
+    reward_curve_png(rows, run_dir / "reward_curve.png", f"{algo_label(cfg['algo'], cfg['n_critics'])}, seeds {seeds}")
     keys = list(per_seed[0])
     summary = {
         "algo": cfg["algo"], "n_critics": cfg["n_critics"], "seeds": seeds,
@@ -478,12 +560,16 @@ def finish(cfg, run_dir: Path, env, ts, evaluate, eval_key, rows, wall_time: flo
     return summary
 
 
+def algo_label(algo: str, n_critics: int) -> str:
+    return f"{algo} (N={n_critics})" if algo == "retd3" else algo
+
+
 def format_summary(s: dict[str, Any]) -> str:
     def pm(k, fmt):
         return f"{format(s[k], fmt)} +- {format(s[k + '_std'], fmt)}"
 
     return "\n".join([
-        f"== {s['algo']} (N={s['n_critics']}), {len(s['seeds'])} seed(s), {s['env_steps']:,} env steps, "
+        f"== {algo_label(s['algo'], s['n_critics'])}, {len(s['seeds'])} seed(s), {s['env_steps']:,} env steps, "
         f"{s['wall_clock_s']:.1f} s wall clock ==",
         f"final eval return      {pm('eval_return', '.1f')}   (episode length {pm('eval_length', '.0f')})",
         f"COM height band        {pm('eval_com_band', '.3f')} m   (mean height {pm('eval_com_mean', '.3f')} m)",

@@ -16,6 +16,7 @@ Chunk metrics (scalars, NaN where a count is zero, e.g. before learning starts):
   env_steps, updates, episodes          counters (episodes: ended within the chunk)
   critic_loss, actor_loss, q_mean, target_mean
                                         means over the chunk's updates (actor_loss over actor updates)
+  alpha                                 SAC only: mean entropy temperature over the chunk's updates
   reward_per_step                       mean reward over all envs and steps of the chunk
   episode_return, episode_length        means over the episodes that ended in the chunk
   episode_sum/<m>                       mean over those episodes of the per-episode sum of state.metrics[m]
@@ -39,7 +40,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from retd3_jax.agents import replay
-from retd3_jax.agents.off_policy import AgentConfig, AgentState, act, act_deterministic, init_agent, update
+from retd3_jax.agents.off_policy import AgentConfig, AgentState, act_deterministic, explore, init_agent, update
 from retd3_jax.agents.replay import ReplayBuffer, Transition
 from retd3_jax.envs.wrappers import terminated
 
@@ -73,7 +74,7 @@ class TrainState:
     rng: jax.Array
 
 
-LEARN_SUMS = ("updates", "actor_updates", "critic_loss", "actor_loss", "q_mean", "target_mean")
+LEARN_SUMS = ("updates", "actor_updates", "critic_loss", "actor_loss", "q_mean", "target_mean", "alpha")
 DEVICE_AXIS = "devices"
 
 
@@ -141,6 +142,7 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
             "actor_loss": jnp.sum(m["actor_loss"] * m["actor_updated"]),
             "q_mean": jnp.sum(m["q_mean"]),
             "target_mean": jnp.sum(m["target_mean"]),
+            "alpha": jnp.sum(m["alpha"]),
         }
 
     def no_learning(agent: AgentState, buffer: ReplayBuffer, key: jax.Array):
@@ -150,9 +152,9 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
         rng, noise_key, uniform_key, learn_key = jax.random.split(ts.rng, 4)
         noise_key, uniform_key, learn_key = device_keys(noise_key, uniform_key, learn_key)
         obs = ts.env_state.obs
-        explore = act(ts.agent.actor_params, obs, noise_key, acfg.exploration_noise)
-        uniform = jax.random.uniform(uniform_key, explore.shape, explore.dtype, -1.0, 1.0)
-        action = jnp.where(ts.env_steps < config.learning_starts, uniform, explore)
+        policy_action = explore(acfg, ts.agent.actor_params, obs, noise_key)
+        uniform = jax.random.uniform(uniform_key, policy_action.shape, policy_action.dtype, -1.0, 1.0)
+        action = jnp.where(ts.env_steps < config.learning_starts, uniform, policy_action)
 
         env_state = env.step(ts.env_state, action)
         buffer = replay.insert(
@@ -203,6 +205,7 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
             "actor_loss": ratio(s["actor_loss"], s["actor_updates"]),
             "q_mean": ratio(s["q_mean"], s["updates"]),
             "target_mean": ratio(s["target_mean"], s["updates"]),
+            **({"alpha": ratio(s["alpha"], s["updates"])} if acfg.algo == "sac" else {}),
             "episode_return": ratio(s["episode/sum_reward"], s["episodes"]),
             "episode_length": ratio(s["episode/length"], s["episodes"]),
         }

@@ -48,6 +48,26 @@ def np_target_all_pairs(state, batch, noise):
     return {(i, j): r + cfg.gamma * (1 - d) * np.minimum(q[i], q[j]) for i, j in itertools.combinations(range(n), 2)}
 
 
+def np_gaussian_actor(params, obs):
+    """SAC's (mean, log_std) in float64: the mean path is an MLP, the log-std head reads its last hidden layer."""
+    p = jax.device_get(params)["params"]
+    mlp, x = p["mlp"], np.asarray(obs, np.float64)
+    for i in range(sum(1 for k in mlp if k.startswith("hidden_"))):
+        x = np.maximum(x @ mlp[f"hidden_{i}"]["kernel"] + mlp[f"hidden_{i}"]["bias"], 0)
+    mean = x @ mlp["out"]["kernel"] + mlp["out"]["bias"]
+    log_std = np.clip(x @ p["log_std"]["kernel"] + p["log_std"]["bias"], networks.LOG_STD_MIN, networks.LOG_STD_MAX)
+    return mean, log_std
+
+
+def np_sac_sample(params, obs, eps):
+    """a = tanh(mean + std eps) and log pi(a|s) by the change of variables, in float64."""
+    mean, log_std = np_gaussian_actor(params, obs)
+    u = mean + np.exp(log_std) * np.asarray(eps, np.float64)
+    log_normal = -0.5 * np.asarray(eps, np.float64) ** 2 - log_std - 0.5 * np.log(2 * np.pi)
+    log_cosh = np.logaddexp(u, -u) - np.log(2)  # log cosh u; log(1 - tanh^2 u) = -2 log cosh u
+    return np.tanh(u), np.sum(log_normal + 2 * log_cosh, axis=-1)
+
+
 # ---- fixtures -----------------------------------------------------------------------------
 # XLA compilation dominates test time on CPU, so inputs come from NumPy and every jitted
 # function is compiled for as few distinct configs as possible.
@@ -68,13 +88,22 @@ _jit_update = jax.jit(update)
 
 
 @functools.lru_cache(maxsize=None)
-def _initial_state(seed):
+def _initial_state(seed, gaussian_actor=False):
     """An AgentState with 4 critics, structure from `init_agent` itself, values from NumPy.
 
     Skips compiling Flax's random initialisers (seconds on CPU); `init_agent` proper runs,
-    compiled, in test_training. Other ensemble sizes slice this one's members.
+    compiled, in test_training. Other ensemble sizes slice this one's members. With
+    `gaussian_actor`, the actor is SAC's squashed Gaussian.
     """
-    shapes = jax.eval_shape(lambda k: init_agent(k, OBS, ACT, AgentConfig(**SMALL, n_critics=4)), jax.random.PRNGKey(0))
+    def shapes_of(algo, n):
+        return jax.eval_shape(lambda k: init_agent(k, OBS, ACT, AgentConfig(**SMALL, algo=algo, n_critics=n)),
+                              jax.random.PRNGKey(0))
+
+    shapes = shapes_of("retd3", 4)
+    if gaussian_actor:
+        sac = shapes_of("sac", 2)
+        shapes = shapes.replace(actor_params=sac.actor_params, target_actor_params=sac.target_actor_params,
+                                actor_opt_state=sac.actor_opt_state)
     rng = np.random.default_rng(seed)
 
     def draw(s):  # ~ lecun-normal kernels (fan-in is the second-last axis), small random biases
@@ -92,6 +121,8 @@ def _initial_state(seed):
         critic_params=params(shapes.critic_params),
         actor_opt_state=zeros(shapes.actor_opt_state),
         critic_opt_state=zeros(shapes.critic_opt_state),
+        log_alpha=np.log(np.float32(0.2)),
+        alpha_opt_state=zeros(shapes.alpha_opt_state),
         step=np.zeros((), np.int32),
         rng=np.asarray(jax.random.PRNGKey(seed)),
     )
@@ -99,7 +130,7 @@ def _initial_state(seed):
 
 def make_state(n_critics=4, seed=0, **overrides):
     """An agent (NumPy leaves) whose targets differ from its online nets, so target use is observable."""
-    state = _initial_state(seed)
+    state = _initial_state(seed, overrides.get("algo") == "sac")
     rng = np.random.default_rng(seed)
 
     def members(tree):  # first n_critics members; Adam's scalar step count has no member axis
@@ -109,12 +140,14 @@ def make_state(n_critics=4, seed=0, **overrides):
         return jax.tree.map(lambda p: (p + 0.05 * rng.standard_normal(p.shape)).astype(p.dtype), tree)
 
     critics = members(state.critic_params)
+    config = AgentConfig(**{**SMALL, "n_critics": n_critics, **overrides})
     return state.replace(
         critic_params=critics,
         critic_opt_state=members(state.critic_opt_state),
         target_actor_params=perturb(state.actor_params),
         target_critic_params=perturb(critics),
-        config=AgentConfig(**{**SMALL, "n_critics": n_critics, **overrides}),
+        log_alpha=np.log(np.float32(config.alpha)),
+        config=config,
     )
 
 
@@ -397,3 +430,80 @@ def test_act_bounds_noise_and_determinism():
     inside = np.abs(det) < 0.5  # where clipping to [-1, 1] cannot bite at 5 sigma
     assert abs((noisy - det)[inside].std() - 0.1) < 0.01
     assert np.abs(saturated).max() == 1.0 and np.mean(np.abs(saturated) == 1.0) > 0.8
+
+
+# ---- baselines on the same core: DDPG and SAC ---------------------------------------------
+
+
+def test_ddpg_target_and_actor_loss_against_numpy():
+    state = make_state(n_critics=1, algo="ddpg", policy_delay=1, tau=0.1)
+    batch = make_batch(12)
+    new, m = _jit_update(state, batch)
+    # No smoothing noise, no min: y = r + gamma (1 - d) Q'_0(s', pi'(s')).
+    q_next = np_critics(state.target_critic_params, batch.next_obs, np_actor(state.target_actor_params, batch.next_obs))
+    y = batch.reward + 0.99 * (1 - batch.terminated) * q_next[0]
+    np.testing.assert_allclose(m["target_mean"], y.mean(), rtol=1e-4, atol=1e-5)
+    q = np_critics(state.critic_params, batch.obs, batch.action)
+    np.testing.assert_allclose(m["critic_loss"], np.mean((q[0] - y) ** 2), rtol=1e-4)
+    assert float(m["actor_updated"]) == 1.0  # policy_delay 1: actor and targets every update
+    q_pi = np_critics(new.critic_params, batch.obs, np_actor(state.actor_params, batch.obs))
+    np.testing.assert_allclose(m["actor_loss"], -q_pi[0].mean(), rtol=1e-4, atol=1e-5)
+
+
+def test_sac_target_and_actor_loss_against_numpy():
+    state = make_state(n_critics=2, algo="sac", policy_delay=1, alpha=0.3)
+    batch = make_batch(13)
+    new, m = _jit_update(state, batch)
+    _, target_key, actor_key = jax.random.split(state.rng, 3)  # update's documented key layout
+    # Target: the CURRENT actor samples a' at s'; the two target critics' min minus alpha log pi.
+    a_next, logp_next = np_sac_sample(state.actor_params, batch.next_obs, jax.random.normal(target_key, (B, ACT)))
+    q_next = np_critics(state.target_critic_params, batch.next_obs, a_next)
+    y = batch.reward + 0.99 * (1 - batch.terminated) * (q_next.min(axis=0) - 0.3 * logp_next)
+    np.testing.assert_allclose(m["target_mean"], y.mean(), rtol=1e-4, atol=1e-4)
+    q = np_critics(state.critic_params, batch.obs, batch.action)
+    np.testing.assert_allclose(m["critic_loss"], np.sum(np.mean((q - y) ** 2, axis=-1)), rtol=1e-4)
+    # Actor: alpha log pi(a|s) - min_i Q_i(s, a), a reparameterised, against the updated critics.
+    a, logp = np_sac_sample(state.actor_params, batch.obs, jax.random.normal(actor_key, (B, ACT)))
+    q_pi = np_critics(new.critic_params, batch.obs, a)
+    np.testing.assert_allclose(m["actor_loss"], np.mean(0.3 * logp - q_pi.min(axis=0)), rtol=1e-4, atol=1e-4)
+    np.testing.assert_allclose(m["alpha"], 0.3, rtol=1e-6)
+    assert np.isclose(float(new.log_alpha), np.log(0.3))  # fixed temperature stays fixed
+
+
+def test_sac_deterministic_action_is_the_plain_actor_on_the_same_params():
+    # Evaluation and the policy-file export read a SAC actor as an `Actor`: tanh of the mean path.
+    params = make_state(n_critics=2, algo="sac").actor_params
+    obs = np.random.default_rng(14).standard_normal((32, OBS)).astype(np.float32)
+    mean, _ = np_gaussian_actor(params, obs)
+    np.testing.assert_allclose(jax.jit(act_deterministic)(params, obs), np.tanh(mean), rtol=1e-5, atol=1e-6)
+    config = AgentConfig(**SMALL, algo="sac", n_critics=2)
+    a1, a2 = (jax.jit(off_policy.explore, static_argnums=0)(config, params, obs, jax.random.PRNGKey(k)) for k in (0, 1))
+    assert np.abs(a1).max() < 1.0 and not np.allclose(a1, a2)  # explores by sampling itself
+
+
+def test_sac_auto_alpha_moves_temperature_towards_target_entropy():
+    state = make_state(n_critics=2, algo="sac", policy_delay=1, auto_alpha=True, actor_lr=1e-2)
+    batch = make_batch(15)
+    # Initial log_std ~ 0 over 2 action dims: entropy far above the target -act_dim = -2, so alpha must fall.
+    alphas = []
+    for _ in range(20):
+        state, m = _jit_update(state, batch)
+        alphas.append(float(np.exp(state.log_alpha)))
+    assert alphas[-1] < 0.2 * 0.95 and all(b <= a for a, b in zip(alphas, alphas[1:]))
+
+
+@pytest.mark.parametrize("algo, n", [("ddpg", 1), ("sac", 2)])
+def test_baseline_critic_loss_decreases_on_fixed_batch(algo, n):
+    state = make_state(n_critics=n, algo=algo, policy_delay=1, **{k: v for k, v in UPDATE_CONFIG.items() if k != "policy_delay"})
+    batch = make_batch(16).replace(terminated=np.ones(B, np.float32))  # y = r: a fixed target
+    losses = []
+    for _ in range(600):
+        state, m = _jit_update(state, batch)
+        losses.append(float(m["critic_loss"]))
+    assert np.mean(losses[-20:]) < 0.1 * losses[0], (losses[0], losses[-20:])
+
+
+@pytest.mark.parametrize("kwargs", [dict(algo="sac", n_critics=4), dict(algo="ddpg", n_critics=2), dict(algo="sac", n_critics=2, alpha=0.0)])
+def test_baseline_configs_reject_bad_values(kwargs):
+    with pytest.raises(ValueError):
+        AgentConfig(**kwargs)

@@ -59,3 +59,17 @@ def test_env_throughput_toy_cpu(tmp_path, capsys):
 
     table = capsys.readouterr().out.strip().splitlines()
     assert table[-1].startswith(f"| {batch} |")  # the table is printed last
+
+
+def test_pybullet_versus_mjx_throughput_toy_cpu(tmp_path):
+    from bench import pybullet_throughput
+
+    out = tmp_path / "pb.json"
+    result = pybullet_throughput.main(["--steps", "30", "--mjx-envs", "2", "--scan-steps", "3", "--repeats", "1",
+                                       "--json", str(out)])
+    assert json.loads(out.read_text()) == json.loads(json.dumps(result))
+    bullet, (mjx,) = result["pybullet"], result["mjx"]
+    assert bullet["steps"] == 30 and _positive(bullet["steps_per_s"])
+    assert mjx["num_envs"] == 2 and _positive(mjx["steps_per_s"]) and _positive(mjx["compile_s"])
+    assert math.isclose(mjx["vs_pybullet"], mjx["steps_per_s"] / bullet["steps_per_s"])
+    assert math.isclose(result["pybullet_hours_for_paper_steps"], 1e6 / bullet["steps_per_s"] / 3600)

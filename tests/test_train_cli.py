@@ -39,6 +39,14 @@ SMALL = [
         (["--env-config", '{"episode_lenght": 5}'], "episode_lenght"),
         (["--env-config", "not json"], "--env-config"),
         (["--preset", "fast"], "--preset"),
+        (["--algo", "sac", "--n-critics", "4"], "--n-critics"),
+        (["--algo", "ddpg", "--n-critics", "2"], "--n-critics"),
+        (["--algo", "ppo", "--num-envs", "3", "--ppo-unroll-length", "5", "--ppo-num-minibatches", "4"],
+         "--ppo-num-minibatches"),
+        (["--gamma", "1.5"], "--gamma"),
+        (["--tau", "2"], "--tau"),
+        (["--critic-lr", "0"], "--critic-lr"),
+        (["--alpha", "-1"], "--alpha"),
     ],
 )
 def test_bad_flags_are_refused_naming_the_flag(argv, message, capsys, tmp_path):
@@ -61,13 +69,24 @@ def test_presets_resolve_to_documented_sizes():
     # The parallel preset keeps gradient samples per collected transition at REPLAY_RATIO.
     assert big["batch_size"] * big["updates_per_step"] == runner.REPLAY_RATIO * 4096
     assert runner.resolve_config({"algo": "td3"})["n_critics"] == 2
+    # The parallel preset's learning defaults (docs/training.md has the H100 runs behind them).
+    default = runner.resolve_config({})
+    assert (default["critic_lr"], default["total_steps"]) == (3e-4, 25_000_000)
+    assert default["eval_every"] == 1_000_000 and default["checkpoint_every"] == 2_500_000
+    assert paper["eval_every"] == 40_000 and paper["checkpoint_every"] == 100_000
+    sac, ddpg = runner.resolve_config({"algo": "sac"}), runner.resolve_config({"algo": "ddpg"})
+    assert (sac["n_critics"], sac["policy_delay"], sac["alpha"]) == (2, 1, 0.2)
+    assert (ddpg["n_critics"], ddpg["policy_delay"]) == (1, 1)
+    # Shared hyperparameters are equal across algorithms unless the algorithm defines them.
+    for name in ("critic_lr", "actor_lr", "gamma", "tau", "batch_size", "hidden"):
+        assert sac[name] == ddpg[name] == default[name], name
 
 
 @pytest.fixture(scope="module")
 def finished_run(tmp_path_factory):
     logdir = tmp_path_factory.mktemp("runs")
     rc = train.main(SMALL + ["--total-steps", "1024", "--eval-every", "512", "--checkpoint-every", "512",
-                             "--seeds", "0", "1", "--logdir", str(logdir), "--run-name", "r"])
+                             "--seeds", "0", "1", "--snapshots", "--logdir", str(logdir), "--run-name", "r"])
     assert rc == 0
     return logdir / "r"
 
@@ -102,6 +121,51 @@ def test_a_run_writes_every_artefact(finished_run):
     assert a.shape == (3, 12) and np.all(np.abs(a) <= 1)
     other = policy_file.load(run / "policy_seed1.npz")
     assert not np.allclose(other(np.ones(37)), policy(np.ones(37)))  # independent seeds
+    # --snapshots: every seed's policy at every evaluation; the last ones are the final policies.
+    eval_steps = sorted({int(r["env_steps"]) for r in rows if r["eval_return"]})
+    assert len(eval_steps) == 2
+    names = sorted(p.name for p in (run / "snapshots").iterdir())
+    assert names == sorted(f"policy_seed{s}_{e:010d}.npz" for s in (0, 1) for e in eval_steps)
+    last = policy_file.load(run / "snapshots" / f"policy_seed1_{eval_steps[-1]:010d}.npz")
+    np.testing.assert_array_equal(last(np.ones(37)), other(np.ones(37)))
+    first = policy_file.load(run / "snapshots" / f"policy_seed1_{eval_steps[0]:010d}.npz")
+    assert first.spec["env_steps"] == eval_steps[0] and not np.allclose(first(np.ones(37)), last(np.ones(37)))
+
+
+@pytest.mark.parametrize("algo, columns", [("sac", ["alpha"]), ("ddpg", []),
+                                           ("ppo", ["entropy", "approx_kl", "policy_std"])])
+def test_every_baseline_trains_end_to_end_through_train_py(algo, columns, tmp_path):
+    rc = train.main(SMALL + ["--algo", algo, "--total-steps", "512", "--eval-every", "256", "--checkpoint-every", "512",
+                             "--ppo-unroll-length", "16", "--logdir", str(tmp_path), "--run-name", algo])
+    assert rc == 0
+    run = tmp_path / algo
+    with (run / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    for column in ["critic_loss", "actor_loss", "q_mean", "episode_return", "eval_return", *columns]:
+        assert column in rows[0], column
+    assert all(np.isfinite(float(r["critic_loss"])) for r in rows if r["critic_loss"] not in ("", "nan"))
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["algo"] == algo and summary["env_steps"] >= 512 and np.isfinite(summary["eval_return"])
+    policy = policy_file.load(run)
+    assert policy.spec["algo"] == algo and policy(np.zeros(37)).shape == (12,)
+    assert [p.name for p in (run / "checkpoints").iterdir() if p.name.isdigit()]
+
+
+def test_learning_sweep_tabulates_the_runs_evaluations(finished_run, tmp_path):
+    from bench import learning_sweep
+
+    curve = learning_sweep.eval_curve(finished_run / "metrics.csv")
+    with (finished_run / "metrics.csv").open() as f:
+        rows = [r for r in csv.DictReader(f) if r["eval_return"]]
+    assert [c["env_steps"] for c in curve] == sorted({int(r["env_steps"]) for r in rows})
+    last = [float(r["eval_return"]) for r in rows if int(r["env_steps"]) == curve[-1]["env_steps"]]
+    assert curve[-1]["eval_return"] == pytest.approx(np.mean(last))  # mean over the two seeds
+    assert curve[-1]["wall_time"] > curve[0]["wall_time"] > 0
+    # A sweep of one failing run still writes sweep.json, keeps only the KEEP files, and fails.
+    rc = learning_sweep.main(["--out", str(tmp_path), "--run", "bad", "--num-envs 0"])
+    assert rc == 1
+    result = json.loads((tmp_path / "sweep.json").read_text())
+    assert result[0]["name"] == "bad" and result[0]["rc"] == 2 and result[0]["curve"] == []
 
 
 def test_an_existing_run_is_not_overwritten(finished_run, capsys):

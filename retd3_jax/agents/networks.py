@@ -28,11 +28,12 @@ class MLP(nn.Module):
     out_init_scale: float = 1.0  # variance scale of the output layer's initial weights
 
     @nn.compact
-    def __call__(self, x: jax.Array) -> jax.Array:
+    def __call__(self, x: jax.Array, return_features: bool = False):
         for i, width in enumerate(self.hidden):
             x = nn.relu(nn.Dense(width, name=f"hidden_{i}")(x))
         init = nn.initializers.variance_scaling(self.out_init_scale, "fan_in", "truncated_normal")
-        return nn.Dense(self.out_dim, kernel_init=init, name="out")(x)
+        out = nn.Dense(self.out_dim, kernel_init=init, name="out")(x)
+        return (out, x) if return_features else out
 
 
 class Actor(nn.Module):
@@ -103,17 +104,25 @@ class CriticEnsemble(nn.Module):
 class SquashedGaussianActor(nn.Module):
     """SAC policy: a = tanh(u), u ~ N(mean(s), exp(log_std(s))).
 
-    `__call__` returns the pre-squash (mean, log_std); use `sample` for an
-    action with its log-probability and `deterministic` for evaluation.
+    The mean path is laid out exactly like `Actor` (`mlp/hidden_i`, `mlp/out`, the same
+    near-zero output init) and the log-std head (`log_std`) reads the last hidden layer: so
+    tanh(mean), SAC's deterministic action, is `Actor.apply` on these very parameters, and the
+    evaluation, `act_deterministic` and the policy-file export serve SAC unchanged.
+
+    `__call__` returns the pre-squash (mean, log_std); use `sample` for an action with its
+    log-probability and `deterministic` for evaluation.
     """
 
     act_dim: int
     hidden: Sequence[int] = (256, 256)
+    out_init_scale: float = 1e-4
 
     @nn.compact
     def __call__(self, obs: jax.Array) -> tuple[jax.Array, jax.Array]:
-        out = MLP(2 * self.act_dim, tuple(self.hidden), name="mlp")(obs)
-        mean, log_std = jnp.split(out, 2, axis=-1)
+        mean, features = MLP(self.act_dim, tuple(self.hidden), self.out_init_scale, name="mlp")(
+            obs, return_features=True
+        )
+        log_std = nn.Dense(self.act_dim, name="log_std")(features)
         return mean, jnp.clip(log_std, LOG_STD_MIN, LOG_STD_MAX)
 
     def sample(self, obs: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
@@ -125,6 +134,11 @@ class SquashedGaussianActor(nn.Module):
     def deterministic(self, obs: jax.Array) -> jax.Array:
         mean, _ = self(obs)
         return jnp.tanh(mean)
+
+    @staticmethod
+    def from_params(params: Any) -> "SquashedGaussianActor":
+        actor = Actor.from_params(params)
+        return SquashedGaussianActor(act_dim=actor.act_dim, hidden=actor.hidden)
 
 
 def squashed_gaussian_log_prob(u: jax.Array, mean: jax.Array, log_std: jax.Array) -> jax.Array:

@@ -24,13 +24,14 @@ clipped to [-1, 1]. With N = 2 the random pair is always {0, 1}, so RE-TD3's
 target is TD3's exactly; only the actor loss differs (mean of both critics vs
 the first).
 
-Adding an algorithm later (baselines):
-  DDPG: n_critics=1, policy_delay=1, target from members [0] with no
-        smoothing noise, actor loss -Q_0.
-  SAC:  a `SquashedGaussianActor` in `make_networks`, target
-        min Q'(s', a') - alpha log pi(a'|s') with a' ~ pi(s'), actor loss
-        alpha log pi(a|s) - min Q(s, a), policy_delay=1; a learned alpha needs
-        one more parameter/optimiser pair in `AgentState`.
+The baselines use the same core:
+
+    DDPG: one critic; y = r + gamma Q'_0(s', pi'(s')) (no smoothing, no min); actor -Q_0;
+          policy_delay 1.
+    SAC:  a squashed Gaussian actor, two critics; y = r + gamma (min_i Q'_i(s', a') -
+          alpha log pi(a'|s')), a' ~ pi(.|s'); actor loss alpha log pi(a|s) - min_i Q_i(s, a),
+          a ~ pi(.|s) reparameterised; explores by sampling its own policy; policy_delay 1;
+          alpha fixed (the paper's 0.2) or, with auto_alpha, tuned towards entropy -act_dim.
 """
 
 from __future__ import annotations
@@ -43,7 +44,7 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from retd3_jax.agents.networks import Actor, CriticEnsemble
+from retd3_jax.agents.networks import Actor, CriticEnsemble, SquashedGaussianActor
 from retd3_jax.agents.replay import Transition
 
 
@@ -64,6 +65,8 @@ class AgentConfig:
     target_noise_clip: float = 0.5  # c
     exploration_noise: float = 0.1  # std of the Gaussian added to pi(s) when acting
     hidden: tuple[int, ...] = (256, 256)
+    alpha: float = 0.2  # SAC's entropy temperature (the paper's value); the initial one with auto_alpha
+    auto_alpha: bool = False  # SAC: learn alpha towards the target entropy -act_dim
 
     def __post_init__(self):
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -71,6 +74,12 @@ class AgentConfig:
             raise ValueError(f"unknown algo {self.algo!r}; known: {sorted(ALGORITHMS)}")
         if self.algo == "td3" and self.n_critics != 2:
             raise ValueError(f"td3 uses exactly 2 critics, got n_critics={self.n_critics}")
+        if self.algo == "sac" and self.n_critics != 2:
+            raise ValueError(f"sac uses exactly 2 critics, got n_critics={self.n_critics}")
+        if self.algo == "ddpg" and self.n_critics != 1:
+            raise ValueError(f"ddpg uses exactly 1 critic, got n_critics={self.n_critics}")
+        if not self.alpha > 0:
+            raise ValueError(f"alpha must be > 0, got {self.alpha}")
         if self.algo == "retd3" and self.n_critics < 2:
             raise ValueError(f"retd3 needs n_critics >= 2 to draw a pair, got {self.n_critics}")
         if self.policy_delay < 1:
@@ -90,19 +99,21 @@ class AgentConfig:
 
 
 class Networks(NamedTuple):
-    actor: Actor
+    actor: Actor | SquashedGaussianActor
     critics: CriticEnsemble
 
 
 def make_networks(config: AgentConfig, act_dim: int) -> Networks:
+    actor_cls = SquashedGaussianActor if config.algo == "sac" else Actor
     return Networks(
-        actor=Actor(act_dim=act_dim, hidden=config.hidden),
+        actor=actor_cls(act_dim=act_dim, hidden=config.hidden),
         critics=CriticEnsemble(n=config.n_critics, hidden=config.hidden),
     )
 
 
-def _optimizers(config: AgentConfig) -> tuple[optax.GradientTransformation, optax.GradientTransformation]:
-    return optax.adam(config.actor_lr), optax.adam(config.critic_lr)
+def _optimizers(config: AgentConfig) -> tuple[optax.GradientTransformation, ...]:
+    """Adam for the actor, the critics and (SAC with auto_alpha) the log-temperature."""
+    return optax.adam(config.actor_lr), optax.adam(config.critic_lr), optax.adam(config.actor_lr)
 
 
 @struct.dataclass
@@ -113,6 +124,8 @@ class AgentState:
     target_critic_params: Any
     actor_opt_state: Any
     critic_opt_state: Any
+    log_alpha: jax.Array  # SAC's log-temperature (constant unless auto_alpha; unused by the others)
+    alpha_opt_state: Any
     step: jax.Array  # int32: critic updates done so far
     rng: jax.Array
     config: AgentConfig = struct.field(pytree_node=False)
@@ -125,7 +138,8 @@ def init_agent(key: jax.Array, obs_dim: int, act_dim: int, config: AgentConfig) 
     obs, act = jnp.zeros((1, obs_dim)), jnp.zeros((1, act_dim))
     actor_params = nets.actor.init(actor_key, obs)
     critic_params = nets.critics.init(critic_key, obs, act)
-    actor_tx, critic_tx = _optimizers(config)
+    actor_tx, critic_tx, alpha_tx = _optimizers(config)
+    log_alpha = jnp.log(jnp.float32(config.alpha))
     return AgentState(
         actor_params=actor_params,
         critic_params=critic_params,
@@ -134,6 +148,8 @@ def init_agent(key: jax.Array, obs_dim: int, act_dim: int, config: AgentConfig) 
         target_critic_params=jax.tree.map(jnp.copy, critic_params),
         actor_opt_state=actor_tx.init(actor_params),
         critic_opt_state=critic_tx.init(critic_params),
+        log_alpha=log_alpha,
+        alpha_opt_state=alpha_tx.init(log_alpha),
         step=jnp.zeros((), jnp.int32),
         rng=rng,
         config=config,
@@ -142,13 +158,19 @@ def init_agent(key: jax.Array, obs_dim: int, act_dim: int, config: AgentConfig) 
 
 
 def act_deterministic(actor_params: Any, obs: jax.Array) -> jax.Array:
+    """pi(s) for every algorithm: a SAC actor's mean path is an `Actor` (see SquashedGaussianActor)."""
     return Actor.from_params(actor_params).apply(actor_params, obs)
 
 
 def act(actor_params: Any, obs: jax.Array, key: jax.Array, noise_std: float | jax.Array) -> jax.Array:
-    """Exploration: pi(s) + N(0, noise_std), clipped back into the action box."""
+    """Exploration of the deterministic actors: pi(s) + N(0, noise_std), clipped back into the action box."""
     a = act_deterministic(actor_params, obs)
     return jnp.clip(a + noise_std * jax.random.normal(key, a.shape, a.dtype), -1.0, 1.0)
+
+
+def explore(config: AgentConfig, actor_params: Any, obs: jax.Array, key: jax.Array) -> jax.Array:
+    """The action an algorithm takes while collecting data."""
+    return ALGORITHMS[config.algo].explore(config, actor_params, obs, key)
 
 
 def _local_params(params: Any, batch: Transition, axis_name: Any) -> Any:
@@ -202,7 +224,7 @@ def update(
     cfg = state.config
     nets = make_networks(cfg, state.act_dim)
     algo = ALGORITHMS[cfg.algo]
-    actor_tx, critic_tx = _optimizers(cfg)
+    actor_tx, critic_tx, alpha_tx = _optimizers(cfg)
     rng, target_key, actor_key = jax.random.split(state.rng, 3)
 
     # Built from the target networks outside the loss, so y is a constant for the critic gradient.
@@ -237,6 +259,8 @@ def update(
             grads, loss = jax.lax.pmean((grads, loss), axis_name)
         updates, actor_opt_state = actor_tx.update(grads, state.actor_opt_state, state.actor_params)
         actor_params = optax.apply_updates(state.actor_params, updates)
+        if cfg.auto_alpha:
+            state = _temperature_step(state, nets, actor_params, batch, actor_key, alpha_tx, axis_name)
         return state.replace(
             actor_params=actor_params,
             actor_opt_state=actor_opt_state,
@@ -257,10 +281,26 @@ def update(
         "actor_updated": actor_due.astype(jnp.float32),
         "q_mean": jnp.mean(q),
         "target_mean": jnp.mean(y),
+        "alpha": jnp.exp(state.log_alpha),
     }
     if axis_name is not None:
         metrics["q_mean"], metrics["target_mean"] = jax.lax.pmean((metrics["q_mean"], metrics["target_mean"]), axis_name)
     return state, metrics
+
+
+def _temperature_step(state, nets, actor_params, batch, key, alpha_tx, axis_name):
+    """SAC's automatic temperature: descend alpha * (-log pi(a|s) - target_entropy), target -act_dim."""
+    _, log_prob = nets.actor.apply(actor_params, batch.obs, key, method=nets.actor.sample)
+    entropy_gap = jax.lax.stop_gradient(-log_prob - (-state.act_dim))
+
+    def loss(log_alpha):
+        return jnp.mean(jnp.exp(log_alpha) * entropy_gap)
+
+    grad = jax.grad(loss)(state.log_alpha)
+    if axis_name is not None:
+        grad = jax.lax.pmean(grad, axis_name)
+    updates, alpha_opt_state = alpha_tx.update(grad, state.alpha_opt_state, state.log_alpha)
+    return state.replace(log_alpha=optax.apply_updates(state.log_alpha, updates), alpha_opt_state=alpha_opt_state)
 
 
 # --------------------------------------------------------------------------------------------
@@ -321,12 +361,43 @@ def retd3_actor_loss(actor_params, nets, state, batch, key):
     return -jnp.mean(nets.critics.apply(state.critic_params, batch.obs, action))  # over critics and batch
 
 
+def ddpg_target(nets, state, batch, key):
+    next_action = nets.actor.apply(state.target_actor_params, batch.next_obs)
+    next_q = critics_subset(nets, state.target_critic_params, jnp.array([0], jnp.int32), batch.next_obs, next_action)
+    return bellman(state.config, batch, next_q[0])
+
+
+def sac_target(nets, state, batch, key):
+    next_action, next_log_prob = nets.actor.apply(state.actor_params, batch.next_obs, key, method=nets.actor.sample)
+    next_q = nets.critics.apply(state.target_critic_params, batch.next_obs, next_action)  # (2, B)
+    alpha = jnp.exp(state.log_alpha)
+    return bellman(state.config, batch, jnp.min(next_q, axis=0) - alpha * next_log_prob)
+
+
+def sac_actor_loss(actor_params, nets, state, batch, key):
+    action, log_prob = nets.actor.apply(actor_params, batch.obs, key, method=nets.actor.sample)
+    q = nets.critics.apply(state.critic_params, batch.obs, action)
+    return jnp.mean(jnp.exp(state.log_alpha) * log_prob - jnp.min(q, axis=0))
+
+
+def explore_with_noise(config, actor_params, obs, key):
+    return act(actor_params, obs, key, config.exploration_noise)
+
+
+def explore_by_sampling(config, actor_params, obs, key):
+    actor = SquashedGaussianActor.from_params(actor_params)
+    return actor.apply(actor_params, obs, key, method=actor.sample)[0]
+
+
 class Algorithm(NamedTuple):
     target: Callable[..., jax.Array]
     actor_loss: Callable[..., jax.Array]
+    explore: Callable[..., jax.Array]
 
 
 ALGORITHMS: dict[str, Algorithm] = {
-    "td3": Algorithm(target=td3_target, actor_loss=td3_actor_loss),
-    "retd3": Algorithm(target=retd3_target, actor_loss=retd3_actor_loss),
+    "ddpg": Algorithm(target=ddpg_target, actor_loss=td3_actor_loss, explore=explore_with_noise),
+    "td3": Algorithm(target=td3_target, actor_loss=td3_actor_loss, explore=explore_with_noise),
+    "retd3": Algorithm(target=retd3_target, actor_loss=retd3_actor_loss, explore=explore_with_noise),
+    "sac": Algorithm(target=sac_target, actor_loss=sac_actor_loss, explore=explore_by_sampling),
 }

@@ -1,0 +1,344 @@
+"""Experiments of the paper: algorithms side by side, and RE-TD3's ensemble size N.
+
+    python -m retd3_jax.experiments compare --out exp/ --algos retd3 td3 sac ppo ddpg --num-envs 4096
+    python -m retd3_jax.experiments ablate-n --out exp/ --n-values 2 3 4 5 6 8 10 --num-envs 4096
+    python -m retd3_jax.experiments plot --runs exp/retd3_n4 exp/td3 ...    # re-draw from run dirs
+
+`compare` trains one run directory per algorithm under --out (`retd3_n<N>` for RE-TD3, the
+algorithm's name otherwise), `ablate-n` one per N (`retd3_n<N>`), each with all --seeds side by side
+in one jit (`retd3_jax.runner.run`); the same --out can hold both, and they then share RE-TD3's
+N = 4 run. A run whose directory already has summary.json is skipped, one that was cut off is
+resumed from its last checkpoint (or restarted if it had none), so rerunning the same command
+continues an interrupted experiment. A directory trained with a different config is refused, not
+reused. Then the figures and tables (`retd3_jax.figures`) go to OUT/figures/<command>/.
+
+Every training flag of train.py is passed through (--num-envs, --total-steps, --seeds,
+--eval-every, --hidden, --env-config JSON, ...; `--help` lists them); --algo-config adds per-algorithm
+overrides. Unlike train.py, the default is three seeds and --snapshots on (the gait figures need
+them). docs/experiments.md describes every output.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import shutil
+import sys
+from pathlib import Path
+from typing import Any, Sequence
+
+DEFAULT_ALGOS = ("retd3", "td3", "sac", "ppo", "ddpg")
+DEFAULT_N_VALUES = (2, 3, 4, 5, 6, 8, 10)
+DEFAULT_SEEDS = (0, 1, 2)
+ENSEMBLE_ALGOS = ("retd3",)  # algorithms whose critic count --n-critics sets (the others fix their own)
+# Keys a finished or cut-off run may differ in from the experiment's config and still be reused.
+REUSABLE_DIFFERENCES = ("progress",)
+# runner.defaults() keys that are not plain pass-through flags here.
+OWN_FLAGS = ("algo", "n_critics")
+
+
+class ExperimentError(RuntimeError):
+    """A problem with the experiment's arguments or directories, with a message for the user."""
+
+
+# ------------------------------------------------------------------------------------------------
+# Flags
+# ------------------------------------------------------------------------------------------------
+
+
+def _integer(text: str) -> int:
+    try:
+        value = float(text)  # accepts 1e6
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if not value.is_integer():
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}")
+    return int(value)
+
+
+def _scalar(text: str) -> Any:
+    """An integer if it is one, else a float, else the text (for config keys without a default)."""
+    try:
+        return _integer(text)
+    except argparse.ArgumentTypeError:
+        pass
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+def _json_object(text: str) -> dict:
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as e:
+        raise argparse.ArgumentTypeError(f"not valid JSON ({e}): {text!r}") from None
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}")
+    return value
+
+
+def _flag(key: str) -> str:
+    return "--env-config" if key == "env" else "--" + key.replace("_", "-")
+
+
+def add_training_flags(p: argparse.ArgumentParser) -> None:
+    """One flag per key of `runner.defaults()` (so new training options pass through unchanged),
+    typed after its default; unset flags keep the runner's defaults."""
+    from retd3_jax import runner
+
+    g = p.add_argument_group("training (passed to every run; see train.py --help)")
+    for key, default in runner.defaults().items():
+        if key in OWN_FLAGS:
+            continue
+        shown = "derived from the preset and --num-envs" if default is None else repr(default)
+        kw: dict[str, Any] = {"dest": key, "default": None, "help": f"runner default: {shown}"}
+        if key == "seeds":
+            kw.update(type=_integer, nargs="+", help=f"seeds, trained side by side (default {' '.join(map(str, DEFAULT_SEEDS))})")
+        elif key == "snapshots":
+            kw.update(action=argparse.BooleanOptionalAction,
+                      help="export every seed's policy at every evaluation (default on: the gait figures use them)")
+        elif isinstance(default, bool):
+            kw.update(action=argparse.BooleanOptionalAction)
+        elif isinstance(default, dict):
+            kw.update(type=_json_object, metavar="JSON", help="LaikagoWalk config overrides, e.g. '{\"episode_length\": 300}'")
+        elif isinstance(default, list):
+            kw.update(type=_integer if all(isinstance(v, int) for v in default) else _scalar, nargs="+")
+        elif key == "preset":
+            kw.update(choices=list(runner.PRESETS))
+        elif isinstance(default, int):
+            kw.update(type=_integer)
+        elif isinstance(default, float):
+            kw.update(type=float)
+        elif isinstance(default, str):
+            kw.update(type=str)
+        else:
+            kw.update(type=_scalar)
+        g.add_argument(_flag(key), **kw)
+    g.add_argument("--algo-config", type=_json_object, default={}, metavar="JSON",
+                   help='per-algorithm overrides on top of the flags, e.g. \'{"ppo": {"num_envs": 2048}}\'')
+
+
+def add_figure_flags(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("figures")
+    g.add_argument("--no-render", dest="render", action="store_false",
+                   help="no gait filmstrips or videos (they need an OpenGL backend: EGL, OSMesa or a display)")
+    g.add_argument("--no-video", dest="video", action="store_false", help="filmstrips only, no rollout video")
+    g.add_argument("--gait-steps", type=_integer, nargs="+", default=None, metavar="STEPS",
+                   help="env steps of the gait filmstrips (nearest snapshot each; default --gait-count spread evenly)")
+    g.add_argument("--gait-count", type=_integer, default=4, help="filmstrips per run without --gait-steps (default 4)")
+    g.add_argument("--gait-frames", type=_integer, default=8, help="frames per filmstrip (default 8)")
+    g.add_argument("--gait-seconds", type=float, default=1.0, help="simulated seconds a filmstrip spans (default 1)")
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="python -m retd3_jax.experiments", description=__doc__,
+                                formatter_class=argparse.RawDescriptionHelpFormatter)
+    sub = p.add_subparsers(dest="command", required=True)
+
+    c = sub.add_parser("compare", help="train several algorithms, then plot", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    c.add_argument("--algos", nargs="+", default=list(DEFAULT_ALGOS), help=f"algorithms (default {' '.join(DEFAULT_ALGOS)})")
+    c.add_argument("--n-critics", type=_integer, default=None, help="RE-TD3's ensemble size N (default the runner's, 4)")
+
+    a = sub.add_parser("ablate-n", help="train RE-TD3 for several N, then plot", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    a.add_argument("--n-values", type=_integer, nargs="+", default=list(DEFAULT_N_VALUES),
+                   help=f"ensemble sizes (default {' '.join(map(str, DEFAULT_N_VALUES))})")
+    for s in (c, a):
+        s.add_argument("--out", type=Path, required=True, help="experiment directory: one run directory per run in it")
+        s.add_argument("--no-plot", dest="plot", action="store_false", help="train only")
+        s.add_argument("--dry-run", action="store_true", help="print what would be trained, skipped or resumed, and stop")
+        add_training_flags(s)
+        add_figure_flags(s)
+
+    pl = sub.add_parser("plot", help="figures and tables from existing run directories")
+    pl.add_argument("--runs", nargs="+", type=Path, required=True,
+                    help="run directories, or folders of them (every finished run inside)")
+    pl.add_argument("--out", type=Path, default=None,
+                    help="output folder (default <common parent of the runs>/figures/<mode>)")
+    pl.add_argument("--mode", choices=["auto", "compare", "ablate-n"], default="auto",
+                    help="compare: label by algorithm; ablate-n: by N; auto (default): ablate-n when all runs "
+                         "are one algorithm with different N")
+    add_figure_flags(pl)
+    return p
+
+
+# ------------------------------------------------------------------------------------------------
+# Planning and running
+# ------------------------------------------------------------------------------------------------
+
+
+def run_name(cfg: dict[str, Any]) -> str:
+    return f"{cfg['algo']}_n{cfg['n_critics']}" if cfg["algo"] in ENSEMBLE_ALGOS else cfg["algo"]
+
+
+def common_overrides(args: argparse.Namespace) -> dict[str, Any]:
+    from retd3_jax import runner
+
+    out = {k: getattr(args, k) for k in runner.defaults() if k not in OWN_FLAGS and getattr(args, k, None) is not None}
+    out.setdefault("seeds", list(DEFAULT_SEEDS))
+    out.setdefault("snapshots", True)
+    return out
+
+
+def plan(args: argparse.Namespace) -> list[tuple[str, dict[str, Any]]]:
+    """[(run name, resolved config)], every config resolved (and so validated) before any training."""
+    from retd3_jax import runner
+
+    base = common_overrides(args)
+    per_algo = args.algo_config or {}
+    if args.command == "compare":
+        requests = []
+        for algo in args.algos:
+            o = dict(base, algo=algo)
+            if algo in ENSEMBLE_ALGOS and args.n_critics is not None:
+                o["n_critics"] = args.n_critics
+            requests.append((algo, o))
+        unused = set(per_algo) - set(args.algos)
+    else:
+        requests = [("retd3", dict(base, algo="retd3", n_critics=n)) for n in args.n_values]
+        unused = set(per_algo) - {"retd3"}
+    if unused:
+        raise ExperimentError(f"--algo-config names algorithms not in this experiment: {sorted(unused)}")
+    planned: list[tuple[str, dict[str, Any]]] = []
+    for algo, o in requests:
+        extra = per_algo.get(algo, {})
+        if not isinstance(extra, dict):
+            raise ExperimentError(f"--algo-config {algo}: expected a JSON object, got {extra!r}")
+        o.update(extra)
+        try:
+            cfg = runner.resolve_config(o)
+        except (ValueError, KeyError, TypeError) as e:
+            raise ExperimentError(f"{algo}: {e.args[0] if isinstance(e, KeyError) else e}") from e
+        name = run_name(cfg)
+        if any(name == n for n, _ in planned):
+            raise ExperimentError(f"two runs would share the directory {name!r}; list each algorithm or N once")
+        planned.append((name, cfg))
+    return planned
+
+
+def _differences(saved: dict[str, Any], cfg: dict[str, Any]) -> list[str]:
+    """Config entries in which a run directory differs from the experiment; an option newer than
+    the saved run counts as equal while the experiment leaves it at the runner's default."""
+    from retd3_jax import runner
+
+    defaults = runner.defaults()
+    keys = (set(saved) | set(cfg)) - set(REUSABLE_DIFFERENCES)
+    return [f"{_flag(k)}: directory has {saved.get(k)!r}, experiment asks for {cfg.get(k)!r}"
+            for k in sorted(keys)
+            if saved.get(k) != cfg.get(k) and not (k not in saved and k in defaults and cfg.get(k) == defaults[k])]
+
+
+def run_state(run_dir: Path, cfg: dict[str, Any]) -> str:
+    """'new', 'done' (summary.json), 'resume' (cut off after a checkpoint) or 'restart' (cut off
+    before one); ExperimentError if the directory holds a run of another config."""
+    from retd3_jax import runner
+
+    config = run_dir / runner.CONFIG_FILE
+    if not config.is_file():
+        if run_dir.exists() and any(run_dir.iterdir()):
+            raise ExperimentError(f"{run_dir} exists but holds no {runner.CONFIG_FILE}; move it out of --out")
+        return "new"
+    try:
+        saved = json.loads(config.read_text())
+    except json.JSONDecodeError as e:
+        raise ExperimentError(f"{config} is corrupt ({e}); delete {run_dir} to retrain it") from e
+    diffs = _differences(saved, cfg)
+    if diffs:
+        raise ExperimentError(
+            f"{run_dir} holds a run with another config; use another --out, or delete it to retrain:\n  "
+            + "\n  ".join(diffs))
+    if (run_dir / "summary.json").is_file():
+        return "done"
+    checkpoints = runner.Checkpoints(run_dir / "checkpoints", bool(saved.get("save_buffer")))
+    try:
+        latest = checkpoints.latest_step()
+    finally:
+        checkpoints.close()
+    return "resume" if latest is not None else "restart"
+
+
+def train_all(planned: Sequence[tuple[str, dict[str, Any]]], out: Path, dry_run: bool = False) -> tuple[list[Path], bool]:
+    """Train (or skip, or continue) every planned run; (run dirs, stopped early by a signal)."""
+    from retd3_jax import runner
+
+    states = [(name, cfg, run_state(out / name, cfg)) for name, cfg in planned]  # refuse before training
+    words = {"new": "train", "done": "skip (finished: summary.json)", "resume": "resume from its last checkpoint",
+             "restart": "restart (cut off before its first checkpoint)"}
+    for name, cfg, state in states:
+        print(f"{out / name}: {words[state]}")
+    if dry_run:
+        return [out / name for name, _, _ in states], False
+    dirs = []
+    for i, (name, cfg, state) in enumerate(states):
+        run_dir = out / name
+        dirs.append(run_dir)
+        if state == "done":
+            continue
+        print(f"== [{i + 1}/{len(states)}] {name}: {words[state]} ==", flush=True)
+        if state == "restart":
+            shutil.rmtree(run_dir)
+        if state == "resume":
+            summary = runner.run(runner.load_run_config(run_dir, cfg), run_dir, resume=True)
+        else:
+            summary = runner.run(cfg, run_dir)
+        if summary.get("stopped"):
+            return dirs, True
+    return dirs, False
+
+
+def default_figure_dir(run_dirs: Sequence[Path], mode: str) -> Path:
+    parents = {p.resolve().parent for p in run_dirs}
+    base = parents.pop() if len(parents) == 1 else Path.cwd()
+    return base / "figures" / mode
+
+
+def draw(run_dirs: Sequence[Path], out: Path, mode: str, args: argparse.Namespace) -> dict[str, Any]:
+    from retd3_jax import figures
+
+    result = figures.make_all(run_dirs, out, mode=mode, render=args.render, gait_steps=args.gait_steps,
+                              gait_count=args.gait_count, gait_frames=args.gait_frames,
+                              gait_seconds=args.gait_seconds, video=args.video)
+    print(f"figures ({result['mode']}, {len(result['runs'])} runs) in {out}:")
+    for f in result["files"]:
+        print(f"  {f}")
+    print((out / "table.md").read_text())
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    from retd3_jax import runner
+
+    try:
+        if args.command == "plot":
+            from retd3_jax import figures
+
+            run_dirs = figures.discover(args.runs)
+            finished = [d for d in run_dirs if (d / "summary.json").is_file()]
+            for d in sorted(set(run_dirs) - set(finished)):
+                print(f"not finished, left out: {d}")
+            if not finished:
+                raise ExperimentError(f"no finished runs (with summary.json) in {' '.join(map(str, args.runs))}")
+            mode = args.mode
+            if mode == "auto":
+                mode = figures.detect_mode([figures.load_run(d) for d in finished])
+            draw(finished, args.out or default_figure_dir(finished, mode), mode, args)
+            return 0
+
+        planned = plan(args)
+        run_dirs, stopped = train_all(planned, args.out, args.dry_run)
+        if stopped:
+            print("experiment stopped; rerun the same command to continue it", file=sys.stderr)
+            return 130
+        if args.plot and not args.dry_run:
+            draw(run_dirs, args.out / "figures" / args.command, args.command, args)
+        return 0
+    except (ExperimentError, runner.RunError, FileNotFoundError, ValueError) as e:
+        print(f"experiments: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

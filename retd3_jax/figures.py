@@ -1,0 +1,538 @@
+"""Figures and tables of an experiment, drawn from its run directories alone.
+
+A run directory (`retd3_jax.runner`) holds config.json, metrics.csv, final_eval.npz, summary.json,
+policy files and, if trained with snapshots, snapshots/. Everything here reads only those files,
+so results trained elsewhere (a GPU machine) are re-drawn by copying the directories back and
+running `python -m retd3_jax.experiments plot --runs DIR...`. docs/experiments.md lists the
+outputs; each PNG's plotted numbers are also written to figure_data.json.
+
+Mode "compare" labels runs by algorithm (the paper's Figures 7-9 and its comparison table), mode
+"ablate-n" by the RE-TD3 ensemble size N (Figure 5 and the N table).
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import Any, Iterable, Sequence
+
+import numpy as np
+
+from retd3_jax import robot
+
+CONVERGE_TOLERANCE = 0.10  # steps to converge: within 10% of the final evaluation return from then on
+
+DISPLAY = {"retd3": "RE-TD3", "td3": "TD3", "sac": "SAC", "ppo": "PPO", "ddpg": "DDPG"}
+
+# The paper's reported results (read off its figures and text, so "about"): final reward after
+# training, centre-of-mass height band (max - min over an episode), lateral y deviation.
+PAPER = {
+    "retd3": {"reward": 3300, "reward_note": "about 3300, converged by about 400k steps", "com_band_m": 0.02,
+              "y_deviation_m": 0.2},
+    "td3": {"reward": 2500, "reward_note": "about 2500", "com_band_m": 0.03, "y_deviation_m": 0.5},
+    "sac": {"reward": 2500, "reward_note": "about 2500", "com_band_m": 0.02,
+            "com_note": "about 2 cm higher than the others", "y_deviation_m": 2.0},
+    "ppo": {"reward": 2800, "reward_note": "about 2800", "com_band_m": 0.08, "y_deviation_m": 0.3},
+    "ddpg": {"reward": None, "reward_note": "does not converge", "com_band_m": None, "y_deviation_m": 0.5},
+}
+PAPER_BEST_N = 4  # the paper's ablation over the ensemble size
+
+
+# ------------------------------------------------------------------------------------------------
+# Reading run directories
+# ------------------------------------------------------------------------------------------------
+
+
+@dataclasses.dataclass
+class Run:
+    path: Path
+    config: dict[str, Any]
+    summary: dict[str, Any]
+    rows: list[dict[str, float]]  # metrics.csv, numbers (NaN where blank)
+    final_eval: dict[str, np.ndarray]
+    label: str = ""
+
+    @property
+    def name(self) -> str:
+        return self.path.name
+
+    @property
+    def algo(self) -> str:
+        return self.config["algo"]
+
+    @property
+    def n_critics(self) -> int:
+        return int(self.config["n_critics"])
+
+    @property
+    def seeds(self) -> list[int]:
+        return [int(s) for s in self.config["seeds"]]
+
+    @property
+    def dt(self) -> float:
+        """Control step (s) of the run's env."""
+        env = self.config.get("env", {})
+        return float(env.get("sim_dt", robot.SIM_DT)) * int(env.get("n_substeps", robot.SUBSTEPS))
+
+
+def _number(text: Any) -> float:
+    if text is None or text == "":
+        return math.nan
+    try:
+        return float(text)
+    except ValueError:
+        return math.nan
+
+
+def read_metrics(path: Path) -> list[dict[str, float]]:
+    with path.open() as f:
+        return [{k: _number(v) for k, v in row.items()} for row in csv.DictReader(f)]
+
+
+def is_run_dir(path: Path) -> bool:
+    return (path / "config.json").is_file()
+
+
+def discover(paths: Iterable[str | Path]) -> list[Path]:
+    """Run directories named by `paths`: each a run directory or a folder of them (sorted by name)."""
+    found: list[Path] = []
+    for p in map(Path, paths):
+        if is_run_dir(p):
+            found.append(p)
+        elif p.is_dir():
+            found += sorted(c for c in p.iterdir() if c.is_dir() and is_run_dir(c))
+        else:
+            raise FileNotFoundError(f"{p}: not a run directory or a folder of run directories")
+    return list(dict.fromkeys(found))
+
+
+def load_run(path: str | Path) -> Run:
+    """A finished run (one with summary.json); FileNotFoundError naming what is missing."""
+    path = Path(path)
+    missing = [f for f in ("config.json", "summary.json", "metrics.csv", "final_eval.npz") if not (path / f).is_file()]
+    if missing:
+        raise FileNotFoundError(f"{path}: not a finished run (missing {', '.join(missing)})")
+    with np.load(path / "final_eval.npz") as f:
+        final_eval = {k: f[k] for k in f.files}
+    return Run(path, json.loads((path / "config.json").read_text()), json.loads((path / "summary.json").read_text()),
+               read_metrics(path / "metrics.csv"), final_eval)
+
+
+def detect_mode(runs: Sequence[Run]) -> str:
+    """ablate-n when every run is the same algorithm with distinct N, else compare."""
+    if len(runs) > 1 and len({r.algo for r in runs}) == 1 and len({r.n_critics for r in runs}) == len(runs):
+        return "ablate-n"
+    return "compare"
+
+
+def assign_labels(runs: Sequence[Run], mode: str) -> None:
+    if mode == "ablate-n":
+        for r in runs:
+            r.label = f"N={r.n_critics}"
+        return
+    algos = [r.algo for r in runs]
+    for r in runs:
+        r.label = DISPLAY.get(r.algo, r.algo.upper())
+        if algos.count(r.algo) > 1:
+            r.label += f" (N={r.n_critics})"
+    labels = [r.label for r in runs]
+    for r in runs:
+        if labels.count(r.label) > 1:
+            r.label += f" [{r.name}]"
+
+
+# ------------------------------------------------------------------------------------------------
+# Numbers
+# ------------------------------------------------------------------------------------------------
+
+
+def eval_curve(run: Run, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """(env_steps, eval_return) of one seed's evaluations, in order."""
+    pts = sorted((r["env_steps"], r["eval_return"]) for r in run.rows
+                 if r["seed"] == seed and np.isfinite(r.get("eval_return", math.nan)))
+    return np.array([p[0] for p in pts]), np.array([p[1] for p in pts])
+
+
+def mean_std_curve(run: Run, key: str, x: str = "env_steps") -> dict[str, list[float]]:
+    """Mean and std over seeds of column `key` at each report where it is finite, against column
+    `x` (its mean over the seeds of that report)."""
+    groups: dict[float, list[dict[str, float]]] = {}
+    for r in run.rows:
+        if np.isfinite(r.get(key, math.nan)):
+            groups.setdefault(r["env_steps"], []).append(r)
+    steps = sorted(groups)
+    return {
+        "env_steps": steps,
+        x: [float(np.mean([r[x] for r in groups[s]])) for s in steps],
+        "mean": [float(np.mean([r[key] for r in groups[s]])) for s in steps],
+        "std": [float(np.std([r[key] for r in groups[s]])) for s in steps],
+        "n_seeds": [len(groups[s]) for s in steps],
+    }
+
+
+def steps_to_converge(steps: Sequence[float], returns: Sequence[float], tol: float = CONVERGE_TOLERANCE) -> float:
+    """The env steps of the first evaluation from which every evaluation, to the last, returns at
+    least F - tol |F|, F being the last evaluation's return (for F > 0: stays above 90% of it).
+    NaN without evaluations."""
+    returns = np.asarray(returns, float)
+    if len(returns) == 0:
+        return math.nan
+    threshold = returns[-1] - tol * abs(returns[-1])
+    below = np.nonzero(returns < threshold)[0]
+    first = below[-1] + 1 if len(below) else 0
+    return float(steps[first])
+
+
+def _stats(values: Sequence[float]) -> dict[str, Any]:
+    v = np.asarray(values, float)
+    return {"mean": float(np.mean(v)), "std": float(np.std(v)), "per_seed": [float(x) for x in v]}
+
+
+def run_row(run: Run) -> dict[str, Any]:
+    """One table row: mean and std over seeds of the final evaluation (summary.json's per-seed
+    values) and of steps to converge (metrics.csv's evaluations)."""
+    per_seed = run.summary["per_seed"]
+    conv, conv_before_end = [], 0
+    for seed in run.seeds:
+        steps, returns = eval_curve(run, seed)
+        c = steps_to_converge(steps, returns)
+        conv.append(c)
+        conv_before_end += int(len(steps) > 1 and c < steps[-1])
+    row = {
+        "run": run.name, "label": run.label, "algo": run.algo, "n_critics": run.n_critics, "seeds": run.seeds,
+        "env_steps": int(run.summary["env_steps"]), "wall_clock_s": float(run.summary["wall_clock_s"]),
+        "final_return": _stats([p["eval_return"] for p in per_seed]),
+        "steps_to_converge": dict(_stats(conv), converged_before_end=conv_before_end),
+        "com_band_m": _stats([p["eval_com_band"] for p in per_seed]),
+        "com_mean_m": _stats([p["eval_com_mean"] for p in per_seed]),
+        "y_deviation_m": _stats([p["eval_y_deviation"] for p in per_seed]),
+        "forward_distance_m": _stats([p["eval_forward_distance"] for p in per_seed]),
+        "eval_length": _stats([p["eval_length"] for p in per_seed]),
+        "paper": PAPER.get(run.algo, {}),
+    }
+    return row
+
+
+def table_rows(runs: Sequence[Run], mode: str) -> list[dict[str, Any]]:
+    rows = [run_row(r) for r in runs]
+    if mode == "ablate-n":
+        for row in rows:
+            row["paper"] = {"best_n": PAPER_BEST_N, "is_paper_best": row["n_critics"] == PAPER_BEST_N}
+    return rows
+
+
+def _pm(s: dict[str, Any], fmt: str, scale: float = 1.0) -> str:
+    if not np.isfinite(s["mean"]):
+        return "n/a"
+    return f"{format(s['mean'] * scale, fmt)} ± {format(s['std'] * scale, fmt)}"
+
+
+def _paper(value: Any, fmt: str, scale: float = 1.0) -> str:
+    return "–" if value is None else format(value * scale, fmt)
+
+
+def table_markdown(rows: Sequence[dict[str, Any]], mode: str) -> str:
+    def conv(r):
+        c = r["steps_to_converge"]
+        return f"{_pm(c, ',.0f')} ({c['converged_before_end']}/{len(r['seeds'])})"
+
+    if mode == "ablate-n":
+        best = max(rows, key=lambda r: r["final_return"]["mean"])
+        lines = [
+            "| N | seeds | env steps | final reward | steps to converge (seeds before the end) | COM band (cm) "
+            "| y deviation (m) | paper |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- |",
+        ]
+        for r in rows:
+            lines.append(
+                f"| {r['n_critics']} | {len(r['seeds'])} | {r['env_steps']:,} | {_pm(r['final_return'], '.1f')} "
+                f"| {conv(r)} | {_pm(r['com_band_m'], '.2f', 100)} | {_pm(r['y_deviation_m'], '.3f')} "
+                f"| {'best' if r['paper']['is_paper_best'] else ''} |")
+        lines += ["", f"Best N here (highest mean final reward): {best['n_critics']}; the paper's: {PAPER_BEST_N}."]
+    else:
+        lines = [
+            "| algorithm | seeds | env steps | final reward | paper | steps to converge (seeds before the end) "
+            "| COM band (cm) | paper (cm) | COM mean height (m) | y deviation (m) | paper (m) | forward distance (m) |",
+            "| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |",
+        ]
+        for r in rows:
+            p = r["paper"]
+            com_paper = _paper(p.get("com_band_m"), ".0f", 100) + (f" ({p['com_note']})" if p.get("com_note") else "")
+            lines.append(
+                f"| {r['label']} | {len(r['seeds'])} | {r['env_steps']:,} | {_pm(r['final_return'], '.1f')} "
+                f"| {p.get('reward_note', '–')} | {conv(r)} | {_pm(r['com_band_m'], '.2f', 100)} | {com_paper} "
+                f"| {_pm(r['com_mean_m'], '.3f')} | {_pm(r['y_deviation_m'], '.3f')} "
+                f"| {_paper(p.get('y_deviation_m'), '.1f')} | {_pm(r['forward_distance_m'], '.2f')} |")
+    lines += [
+        "",
+        "Mean ± std over seeds (population std). Final reward, COM band (max - min of the centre-of-mass "
+        "height over an episode), y deviation (max |y|) and forward distance: the final evaluation "
+        "(summary.json). Steps to converge: env steps of the first evaluation from which every later "
+        f"evaluation returns at least F - {CONVERGE_TOLERANCE:g}|F|, F the seed's last evaluation return; "
+        "in brackets, how many seeds got there before their last evaluation (docs/experiments.md).",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+# ------------------------------------------------------------------------------------------------
+# Figures
+# ------------------------------------------------------------------------------------------------
+
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _band(ax, x, m, s, label, marker=None):
+    x, m, s = (np.asarray(v, float) for v in (x, m, s))
+    (line,) = ax.plot(x, m, marker=marker, ms=3, label=label)
+    ax.fill_between(x, m - s, m + s, color=line.get_color(), alpha=0.2, lw=0)
+
+
+def reward_figures(runs: Sequence[Run], out: Path, data: dict[str, Any]) -> list[Path]:
+    plt = _plt()
+    data["reward_vs_steps"] = {r.label: mean_std_curve(r, "eval_return") for r in runs}
+    data["train_return_vs_steps"] = {r.label: mean_std_curve(r, "episode_return") for r in runs}
+    data["reward_vs_time"] = {r.label: mean_std_curve(r, "eval_return", x="wall_time") for r in runs}
+
+    fig, axes = plt.subplots(1, 2, figsize=(12, 4.2), dpi=100)
+    for label, c in data["reward_vs_steps"].items():
+        _band(axes[0], c["env_steps"], c["mean"], c["std"], label, marker="o")
+    for label, c in data["train_return_vs_steps"].items():
+        _band(axes[1], c["env_steps"], c["mean"], c["std"], label)
+    axes[0].set_title("evaluation return (deterministic policy)")
+    axes[1].set_title("training episode return")
+    for ax in axes:
+        ax.set_xlabel("env steps (per seed)")
+        ax.set_ylabel("return")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("mean ± std over seeds")
+    fig.tight_layout()
+    p1 = out / "reward_vs_steps.png"
+    fig.savefig(p1)
+    plt.close(fig)
+
+    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=100)
+    for label, c in data["reward_vs_time"].items():
+        _band(ax, np.asarray(c["wall_time"]) / 60.0, c["mean"], c["std"], label, marker="o")
+    ax.set_xlabel("wall-clock time since launch (min; includes compilation)")
+    ax.set_ylabel("evaluation return")
+    ax.set_title("evaluation return against wall-clock time (mean ± std over seeds)")
+    ax.grid(alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    p2 = out / "reward_vs_time.png"
+    fig.savefig(p2)
+    plt.close(fig)
+    return [p1, p2]
+
+
+def episode_trace(run: Run, metric: str, seed_index: int = 0, episode: int = 0) -> dict[str, Any]:
+    """One final-evaluation episode's per-step `metric` while the robot was alive."""
+    fe = run.final_eval
+    alive = fe["alive"][seed_index, episode] > 0
+    values = fe[f"metric_{metric}"][seed_index, episode][alive]
+    steps = np.nonzero(alive)[0]
+    return {"seed": int(fe["seeds"][seed_index]), "episode": episode, "time_s": ((steps + 1) * run.dt).tolist(),
+            "value": values.astype(float).tolist()}
+
+
+def trace_figures(runs: Sequence[Run], out: Path, data: dict[str, Any]) -> list[Path]:
+    plt = _plt()
+    paths = []
+    for metric, fname, ylabel, title in (
+        ("com_height", "com_height.png", "centre-of-mass height (m)", "centre-of-mass height over an evaluation episode"),
+        ("y_deviation", "y_deviation.png", "lateral deviation y (m)", "lateral y deviation over an evaluation episode"),
+    ):
+        data[metric] = {r.label: episode_trace(r, metric) for r in runs}
+        fig, ax = plt.subplots(figsize=(7, 4.2), dpi=100)
+        for label, t in data[metric].items():
+            ax.plot(t["time_s"], t["value"], label=label)
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel(ylabel)
+        ax.set_title(title + " (final policy, first seed, episode 0)", fontsize=10)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out / fname)
+        plt.close(fig)
+        paths.append(out / fname)
+    return paths
+
+
+def bar_figures(rows: Sequence[dict[str, Any]], out: Path, data: dict[str, Any], mode: str) -> list[Path]:
+    """COM band (and for the ablation the final reward) per run: mean ± std over seeds, paper beside."""
+    plt = _plt()
+    labels = [r["label"] for r in rows]
+    paths = []
+    data["com_band"] = {r["label"]: {k: r["com_band_m"][k] for k in ("mean", "std", "per_seed")} for r in rows}
+    fig, ax = plt.subplots(figsize=(max(6, 1.1 * len(rows) + 2), 4), dpi=100)
+    x = np.arange(len(rows))
+    ax.bar(x, [100 * r["com_band_m"]["mean"] for r in rows], yerr=[100 * r["com_band_m"]["std"] for r in rows],
+           capsize=4, label="ours", color="tab:blue", alpha=0.8)
+    if mode == "compare":
+        paper = [r["paper"].get("com_band_m") for r in rows]
+        px = [i for i, v in enumerate(paper) if v is not None]
+        if px:
+            ax.scatter(px, [100 * paper[i] for i in px], marker="D", color="tab:red", zorder=3, label="paper")
+    ax.set_xticks(x, labels)
+    ax.set_ylabel("COM height band, max - min (cm)")
+    ax.set_title("centre-of-mass height band over an evaluation episode", fontsize=10)
+    ax.grid(alpha=0.3, axis="y")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(out / "com_band.png")
+    plt.close(fig)
+    paths.append(out / "com_band.png")
+
+    if mode == "ablate-n":
+        ns = [r["n_critics"] for r in rows]
+        data["final_return_vs_n"] = {"n": ns, "mean": [r["final_return"]["mean"] for r in rows],
+                                     "std": [r["final_return"]["std"] for r in rows]}
+        fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+        d = data["final_return_vs_n"]
+        ax.errorbar(ns, d["mean"], yerr=d["std"], marker="o", capsize=4, label="ours")
+        ax.axvline(PAPER_BEST_N, color="tab:red", ls="--", lw=1, label=f"paper's best N = {PAPER_BEST_N}")
+        ax.set_xlabel("ensemble size N")
+        ax.set_ylabel("final evaluation return")
+        ax.set_xticks(ns)
+        ax.set_title("RE-TD3: final return against N (mean ± std over seeds)")
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(out / "final_return_vs_n.png")
+        plt.close(fig)
+        paths.append(out / "final_return_vs_n.png")
+    return paths
+
+
+# ------------------------------------------------------------------------------------------------
+# Gait snapshots (Figure 6)
+# ------------------------------------------------------------------------------------------------
+
+
+def snapshot_steps(run_dir: Path, seed: int) -> dict[int, Path]:
+    """env steps -> snapshot policy file of `seed`."""
+    from retd3_jax.runner import SNAPSHOT_DIR
+
+    out = {}
+    for p in (run_dir / SNAPSHOT_DIR).glob(f"policy_seed{seed}_*.npz"):
+        tail = p.stem.rsplit("_", 1)[-1]
+        if tail.isdigit():
+            out[int(tail)] = p
+    return dict(sorted(out.items()))
+
+
+def choose_steps(available: Sequence[int], wanted: Sequence[int] | None, count: int = 4) -> list[int]:
+    """The available snapshot steps nearest to each wanted one, or `count` spread evenly over all."""
+    available = sorted(available)
+    if not available:
+        return []
+    if wanted:
+        picked = [min(available, key=lambda s: (abs(s - w), s)) for w in wanted]
+    else:
+        idx = np.linspace(0, len(available) - 1, min(count, len(available))).round().astype(int)
+        picked = [available[i] for i in idx]
+    return sorted(set(picked))
+
+
+def gait_figures(runs: Sequence[Run], out: Path, data: dict[str, Any], steps: Sequence[int] | None = None,
+                 count: int = 4, n_frames: int = 8, seconds: float = 1.0, video: bool = True) -> list[Path]:
+    """Per run: a filmstrip PNG of the first seed's policy at each chosen snapshot step
+    (gait/<run>/gait_<steps>.png) and a video of the final policy's evaluation episode 0
+    (gait/<run>/rollout.mp4 or .gif). Every rollout uses the run's evaluation key, so it is the
+    episode the evaluation measured."""
+    from retd3_jax import render
+
+    paths: list[Path] = []
+    data["gait"] = {}
+    with render.OffscreenRenderer() as renderer:
+        for run in runs:
+            seed = run.seeds[0]
+            key = render.eval_key(run.seeds, seed, int(run.config["eval_episodes"]))
+            folder = out / "gait" / run.name
+            entry: dict[str, Any] = {"seed": seed, "snapshots": {}}
+            available = snapshot_steps(run.path, seed)
+            for s in choose_steps(list(available), steps, count):
+                info = render.render_filmstrip(available[s], folder / f"gait_{s:010d}.png", key, n_frames, seconds,
+                                               renderer, title=f"{run.label} at {s:,} env steps (seed {seed})")
+                info["policy"] = str(available[s])
+                entry["snapshots"][str(s)] = info
+                paths.append(Path(info["path"]))
+            if video:
+                policy = run.path / f"policy_seed{seed}.npz"
+                if not policy.is_file():
+                    policy = run.path / "policy.npz"
+                info = render.render_video(policy, folder / "rollout", key, renderer=renderer)
+                info["policy"] = str(policy)
+                entry["video"] = info
+                paths.append(Path(info["path"]))
+            data["gait"][run.label] = entry
+    return paths
+
+
+# ------------------------------------------------------------------------------------------------
+# Everything
+# ------------------------------------------------------------------------------------------------
+
+
+def _json_safe(x: Any) -> Any:
+    if isinstance(x, dict):
+        return {str(k): _json_safe(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_json_safe(v) for v in x]
+    if isinstance(x, (float, np.floating)):
+        return float(x) if np.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def make_all(run_dirs: Sequence[str | Path], out: str | Path, mode: str = "auto", render: bool = True,
+             gait_steps: Sequence[int] | None = None, gait_count: int = 4, gait_frames: int = 8,
+             gait_seconds: float = 1.0, video: bool = True) -> dict[str, Any]:
+    """Every figure and table of `run_dirs` (finished runs) into `out`; returns
+    {"mode", "runs", "files", "skipped_render"}."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = [load_run(p) for p in run_dirs]
+    if not runs:
+        raise ValueError("no runs to plot")
+    if mode == "auto":
+        mode = detect_mode(runs)
+    if mode not in ("compare", "ablate-n"):
+        raise ValueError(f"mode must be compare, ablate-n or auto, got {mode!r}")
+    if mode == "ablate-n":
+        runs.sort(key=lambda r: r.n_critics)
+    assign_labels(runs, mode)
+
+    data: dict[str, Any] = {"mode": mode, "runs": {r.label: str(r.path) for r in runs}}
+    files = reward_figures(runs, out, data) + trace_figures(runs, out, data)
+    rows = table_rows(runs, mode)
+    files += bar_figures(rows, out, data, mode)
+    (out / "table.md").write_text(table_markdown(rows, mode))
+    (out / "table.json").write_text(json.dumps(_json_safe({"mode": mode, "converge_tolerance": CONVERGE_TOLERANCE,
+                                                           "rows": rows}), indent=2) + "\n")
+    files += [out / "table.md", out / "table.json"]
+    skipped = None
+    if render:
+        from retd3_jax.render import gl_unavailable
+
+        skipped = gl_unavailable()
+        if skipped is None:
+            files += gait_figures(runs, out, data, gait_steps, gait_count, gait_frames, gait_seconds, video)
+        else:
+            print(f"gait figures skipped: {skipped}")
+    (out / "figure_data.json").write_text(json.dumps(_json_safe(data), indent=1) + "\n")
+    files.append(out / "figure_data.json")
+    return {"mode": mode, "runs": [str(r.path) for r in runs], "files": [str(f) for f in files],
+            "skipped_render": skipped}

@@ -1,0 +1,388 @@
+"""The experiment runner, its figures and tables, and the gait rendering, on a toy CPU experiment.
+
+One toy `compare` (RE-TD3 N=4 and TD3, 2 seeds) and one toy `ablate-n` (N = 2 and 4, into the same
+directory, so N = 4 is reused) are trained once for the module; the tests check the files against
+the run directories they were drawn from.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+from PIL import Image, ImageSequence
+
+from retd3_jax import experiments, figures, render, runner
+
+# Toy size: 4 envs, 16x16 networks, 40-step episodes, 320 env steps, an evaluation every 80.
+TOY = [
+    "--num-envs", "4", "--hidden", "16", "16", "--env-config", '{"episode_length": 40}', "--total-steps", "320",
+    "--learning-starts", "64", "--batch-size", "32", "--buffer-size", "2000", "--eval-every", "80",
+    "--eval-episodes", "1", "--checkpoint-every", "320", "--steps-per-chunk", "20", "--seeds", "0", "1",
+    "--no-progress",
+]
+EPISODE = 40
+FRAMES = 4
+
+
+class Spy:
+    """Wraps runner.run: records every call, and calls through unless told to fail."""
+
+    def __init__(self, real, fail=False):
+        self.real, self.fail, self.calls = real, fail, []
+
+    def __call__(self, cfg, run_dir, resume=False):
+        self.calls.append({"cfg": dict(cfg), "run_dir": Path(run_dir), "resume": resume})
+        if self.fail:
+            raise AssertionError(f"runner.run was called for {run_dir}")
+        return self.real(cfg, run_dir, resume=resume)
+
+
+@pytest.fixture(scope="module")
+def exp(tmp_path_factory):
+    out = tmp_path_factory.mktemp("exp")
+    mp = pytest.MonkeyPatch()
+    spy = Spy(runner.run)
+    mp.setattr(runner, "run", spy)
+    try:
+        rc = experiments.main(["compare", "--algos", "retd3", "td3", "--out", str(out), *TOY,
+                               "--gait-count", "2", "--gait-frames", str(FRAMES)])
+        compare_calls = list(spy.calls)
+        spy.calls.clear()
+        rc_ablate = experiments.main(["ablate-n", "--n-values", "2", "4", "--out", str(out), *TOY,
+                                      "--gait-count", "1", "--gait-frames", str(FRAMES), "--no-video"])
+        ablate_calls = list(spy.calls)
+    finally:
+        mp.undo()
+    assert rc == 0 and rc_ablate == 0
+    return {"out": out, "compare_calls": compare_calls, "ablate_calls": ablate_calls,
+            "compare": out / "figures" / "compare", "ablate": out / "figures" / "ablate-n"}
+
+
+def _csv(run_dir: Path) -> list[dict[str, str]]:
+    with (run_dir / "metrics.csv").open() as f:
+        return list(csv.DictReader(f))
+
+
+def _summary(run_dir: Path) -> dict:
+    return json.loads((run_dir / "summary.json").read_text())
+
+
+def _eval_rows(run_dir: Path, seed: int) -> list[tuple[int, float]]:
+    return sorted((int(r["env_steps"]), float(r["eval_return"])) for r in _csv(run_dir)
+                  if r["seed"] == str(seed) and r["eval_return"] not in ("", "nan"))
+
+
+def _needs_gl():
+    reason = render.gl_unavailable()
+    if reason:
+        pytest.skip(f"no OpenGL backend for offscreen rendering here: {reason}")
+
+
+def _nonblank(path: Path) -> np.ndarray:
+    img = np.asarray(Image.open(path).convert("RGB"), dtype=float)
+    assert img.shape[0] > 50 and img.shape[1] > 50, path
+    assert img.std() > 10, f"{path} looks blank (pixel std {img.std():.1f})"
+    return img
+
+
+# --- training ------------------------------------------------------------------------------------
+
+
+def test_compare_trains_one_directory_per_algorithm_with_the_flags(exp):
+    out = exp["out"]
+    assert [c["run_dir"].name for c in exp["compare_calls"]] == ["retd3_n4", "td3"]
+    assert all(not c["resume"] for c in exp["compare_calls"])
+    for name, algo, n in (("retd3_n4", "retd3", 4), ("td3", "td3", 2)):
+        cfg = json.loads((out / name / "config.json").read_text())
+        assert (cfg["algo"], cfg["n_critics"]) == (algo, n)
+        # The pass-through flags reached the runner.
+        assert cfg["seeds"] == [0, 1] and cfg["num_envs"] == 4 and cfg["hidden"] == [16, 16]
+        assert cfg["env"] == {"episode_length": EPISODE} and cfg["total_steps"] == 320 and cfg["batch_size"] == 32
+        assert cfg["snapshots"] is True  # on by default in experiments
+        s = _summary(out / name)
+        assert s["env_steps"] == 320 and [p["eval_return"] for p in s["per_seed"]]
+        assert sorted(p.name for p in (out / name / "snapshots").iterdir()) == sorted(
+            f"policy_seed{seed}_{steps:010d}.npz" for seed in (0, 1) for steps in (80, 160, 240, 320))
+
+
+def test_ablate_n_reuses_the_shared_run_and_trains_the_rest(exp):
+    # N=4 was already trained by compare into the same --out: skipped, not retrained.
+    assert [c["run_dir"].name for c in exp["ablate_calls"]] == ["retd3_n2"]
+    assert json.loads((exp["out"] / "retd3_n2" / "config.json").read_text())["n_critics"] == 2
+
+
+def test_skip_existing_really_skips(exp, monkeypatch, capsys):
+    out = exp["out"]
+    stamps = {p: p.stat().st_mtime_ns for name in ("retd3_n4", "td3") for p in (out / name).rglob("*") if p.is_file()}
+    spy = Spy(runner.run, fail=True)
+    monkeypatch.setattr(runner, "run", spy)
+    rc = experiments.main(["compare", "--algos", "retd3", "td3", "--out", str(out), *TOY, "--no-plot"])
+    assert rc == 0 and spy.calls == []
+    printed = capsys.readouterr().out
+    assert f"{out / 'retd3_n4'}: skip (finished: summary.json)" in printed
+    assert f"{out / 'td3'}: skip (finished: summary.json)" in printed
+    assert {p: p.stat().st_mtime_ns for p in stamps} == stamps  # nothing in the runs was touched
+
+
+def test_a_directory_of_another_config_is_refused(exp, monkeypatch, capsys):
+    spy = Spy(runner.run, fail=True)
+    monkeypatch.setattr(runner, "run", spy)
+    argv = ["compare", "--algos", "retd3", "td3", "--out", str(exp["out"]), *TOY, "--total-steps", "400"]
+    assert experiments.main(argv) == 2 and spy.calls == []
+    err = capsys.readouterr().err
+    assert "--total-steps: directory has 320, experiment asks for 400" in err
+
+
+def test_cut_off_runs_resume_or_restart(exp, tmp_path, monkeypatch):
+    out = tmp_path / "exp"
+    # td3: cut off after its checkpoint (summary.json missing) -> resumed with its own config;
+    # retd3_n4: cut off before any checkpoint (config.json only) -> cleared and started again.
+    shutil.copytree(exp["out"] / "td3", out / "td3")
+    (out / "td3" / "summary.json").unlink()
+    (out / "retd3_n4").mkdir(parents=True)
+    shutil.copy(exp["out"] / "retd3_n4" / "config.json", out / "retd3_n4" / "config.json")
+    (out / "retd3_n4" / "metrics.csv").write_text("env_steps,seed\n20,0\n")
+    saved = json.loads((out / "td3" / "config.json").read_text())
+
+    calls = []
+
+    def fake_run(cfg, run_dir, resume=False):
+        run_dir = Path(run_dir)
+        calls.append((run_dir.name, resume, dict(cfg), sorted(p.name for p in run_dir.iterdir()) if run_dir.exists() else []))
+        return {"env_steps": cfg["total_steps"]}
+
+    monkeypatch.setattr(runner, "run", fake_run)
+    rc = experiments.main(["compare", "--algos", "retd3", "td3", "--out", str(out), *TOY, "--no-plot"])
+    assert rc == 0
+    (n1, resume1, cfg1, files1), (n2, resume2, cfg2, files2) = calls
+    assert (n1, resume1) == ("retd3_n4", False) and files1 == []  # the stale partial run is gone
+    assert (n2, resume2) == ("td3", True) and cfg2 == saved
+
+
+def test_unknown_algorithm_is_refused_before_anything_trains(tmp_path, monkeypatch, capsys):
+    spy = Spy(runner.run, fail=True)
+    monkeypatch.setattr(runner, "run", spy)
+    rc = experiments.main(["compare", "--algos", "retd3", "nosuchalgo", "--out", str(tmp_path / "e"), *TOY])
+    assert rc == 2 and spy.calls == []
+    assert "nosuchalgo" in capsys.readouterr().err
+    assert not (tmp_path / "e").exists()
+
+
+def test_dry_run_lists_the_plan(exp, capsys):
+    rc = experiments.main(["ablate-n", "--n-values", "2", "3", "4", "--out", str(exp["out"]), *TOY, "--dry-run"])
+    assert rc == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert any(l.endswith("retd3_n2: skip (finished: summary.json)") for l in lines)
+    assert any(l.endswith("retd3_n3: train") for l in lines)
+    assert not (exp["out"] / "retd3_n3").exists()
+
+
+# --- tables ----------------------------------------------------------------------------------------
+
+
+def test_compare_table_has_the_runs_numbers_and_the_papers(exp):
+    out = exp["out"]
+    table = json.loads((exp["compare"] / "table.json").read_text())
+    rows = {r["run"]: r for r in table["rows"]}
+    assert set(rows) == {"retd3_n4", "td3"}
+    md = (exp["compare"] / "table.md").read_text()
+    for name, label, paper_reward in (("retd3_n4", "RE-TD3", 3300), ("td3", "TD3", 2500)):
+        s, row = _summary(out / name), rows[name]
+        per_seed = [p["eval_return"] for p in s["per_seed"]]
+        assert row["label"] == label and row["seeds"] == [0, 1]
+        assert row["final_return"]["mean"] == pytest.approx(np.mean(per_seed))
+        assert row["final_return"]["mean"] == pytest.approx(s["eval_return"])
+        assert row["final_return"]["std"] == pytest.approx(s["eval_return_std"])
+        assert row["com_band_m"]["mean"] == pytest.approx(s["eval_com_band"])
+        assert row["y_deviation_m"]["mean"] == pytest.approx(s["eval_y_deviation"])
+        assert row["paper"]["reward"] == paper_reward
+        # The markdown shows the same numbers.
+        line = next(l for l in md.splitlines() if l.startswith(f"| {label} |"))
+        assert f"{s['eval_return']:.1f} ± {s['eval_return_std']:.1f}" in line
+        assert f"{100 * s['eval_com_band']:.2f} ± {100 * s['eval_com_band_std']:.2f}" in line
+    assert rows["retd3_n4"]["paper"]["com_band_m"] == 0.02 and rows["td3"]["paper"]["y_deviation_m"] == 0.5
+
+
+def test_steps_to_converge_definition():
+    f = figures.steps_to_converge
+    steps = [10, 20, 30, 40, 50]
+    assert f(steps, [0, 50, 100, 95, 100]) == 30  # 95 >= 90: stays within 10% from step 30
+    assert f(steps, [0, 100, 50, 95, 100]) == 40  # the dip at 30 resets it
+    assert f(steps, [0, 10, 20, 30, 100]) == 50  # only the last evaluation
+    assert f(steps, [350, 63, 62, 64, 63]) == 10  # never below 90% of the final value
+    assert f(steps, [-100, -50, -21, -19, -20]) == 30  # negative final F: threshold F - 0.1|F| = -22
+    assert math.isnan(f([], []))
+
+
+def test_table_steps_to_converge_come_from_metrics_csv(exp):
+    table = json.loads((exp["compare"] / "table.json").read_text())
+    for row in table["rows"]:
+        run_dir = exp["out"] / row["run"]
+        want = []
+        for seed in (0, 1):
+            ev = _eval_rows(run_dir, seed)
+            assert [s for s, _ in ev] == [80, 160, 240, 320]
+            want.append(figures.steps_to_converge([s for s, _ in ev], [r for _, r in ev]))
+        assert row["steps_to_converge"]["per_seed"] == want
+        assert row["steps_to_converge"]["mean"] == pytest.approx(np.mean(want))
+
+
+def test_ablation_table_is_over_n(exp):
+    table = json.loads((exp["ablate"] / "table.json").read_text())
+    assert table["mode"] == "ablate-n"
+    assert [r["n_critics"] for r in table["rows"]] == [2, 4]
+    for row in table["rows"]:
+        s = _summary(exp["out"] / row["run"])
+        assert row["final_return"]["mean"] == pytest.approx(s["eval_return"])
+        assert row["paper"]["is_paper_best"] == (row["n_critics"] == 4)
+    md = (exp["ablate"] / "table.md").read_text()
+    best = max(table["rows"], key=lambda r: r["final_return"]["mean"])["n_critics"]
+    assert f"Best N here (highest mean final reward): {best}; the paper's: 4." in md
+    data = json.loads((exp["ablate"] / "figure_data.json").read_text())
+    assert data["final_return_vs_n"]["n"] == [2, 4]
+    assert set(data["reward_vs_steps"]) == {"N=2", "N=4"}
+
+
+# --- figure data -----------------------------------------------------------------------------------
+
+
+def test_curve_data_equals_metrics_csv(exp):
+    data = json.loads((exp["compare"] / "figure_data.json").read_text())
+    assert data["runs"] == {"RE-TD3": str(exp["out"] / "retd3_n4"), "TD3": str(exp["out"] / "td3")}
+    for label, name in (("RE-TD3", "retd3_n4"), ("TD3", "td3")):
+        rows = _csv(exp["out"] / name)
+        evals = [r for r in rows if r["eval_return"] not in ("", "nan")]
+        steps = sorted({int(r["env_steps"]) for r in evals})
+        curve = data["reward_vs_steps"][label]
+        assert curve["env_steps"] == steps
+        for i, s in enumerate(steps):
+            vals = [float(r["eval_return"]) for r in evals if int(r["env_steps"]) == s]
+            assert len(vals) == 2
+            assert curve["mean"][i] == pytest.approx(np.mean(vals))
+            assert curve["std"][i] == pytest.approx(np.std(vals))
+        t = data["reward_vs_time"][label]
+        assert t["wall_time"] == pytest.approx([np.mean([float(r["wall_time"]) for r in evals if int(r["env_steps"]) == s])
+                                                for s in steps])
+        assert t["mean"] == curve["mean"]
+        assert np.all(np.diff(t["wall_time"]) > 0)
+
+
+def test_episode_traces_equal_final_eval(exp):
+    data = json.loads((exp["compare"] / "figure_data.json").read_text())
+    for label, name in (("RE-TD3", "retd3_n4"), ("TD3", "td3")):
+        fe = np.load(exp["out"] / name / "final_eval.npz")
+        alive = fe["alive"][0, 0] > 0
+        for metric in ("com_height", "y_deviation"):
+            trace = data[metric][label]
+            assert trace["seed"] == 0 and trace["episode"] == 0
+            np.testing.assert_allclose(trace["value"], fe[f"metric_{metric}"][0, 0][alive], rtol=1e-6)
+            assert trace["time_s"][0] == pytest.approx(0.02) and len(trace["time_s"]) == alive.sum()
+        # The COM height is a real height, and the trace moves.
+        assert 0.25 < np.mean(data["com_height"][label]["value"]) < 0.6
+        assert np.ptp(data["com_height"][label]["value"]) > 1e-3
+        band = data["com_band"][label]
+        assert band["mean"] == pytest.approx(_summary(exp["out"] / name)["eval_com_band"])
+
+
+def test_pngs_exist_and_are_not_blank(exp):
+    for folder, names in ((exp["compare"], ["reward_vs_steps", "reward_vs_time", "com_height", "com_band", "y_deviation"]),
+                          (exp["ablate"], ["reward_vs_steps", "reward_vs_time", "com_height", "com_band",
+                                           "y_deviation", "final_return_vs_n"])):
+        for n in names:
+            _nonblank(folder / f"{n}.png")
+
+
+# --- plot --------------------------------------------------------------------------------------------
+
+
+def test_plot_redraws_the_same_numbers_from_run_directories(exp, tmp_path, monkeypatch):
+    spy = Spy(runner.run, fail=True)
+    monkeypatch.setattr(runner, "run", spy)
+    out = tmp_path / "figs"
+    rc = experiments.main(["plot", "--runs", str(exp["out"] / "retd3_n4"), str(exp["out"] / "td3"),
+                           "--out", str(out), "--no-render"])
+    assert rc == 0 and spy.calls == []
+    assert json.loads((out / "table.json").read_text()) == json.loads((exp["compare"] / "table.json").read_text())
+    redrawn = json.loads((out / "figure_data.json").read_text())
+    original = json.loads((exp["compare"] / "figure_data.json").read_text())
+    assert redrawn["reward_vs_steps"] == original["reward_vs_steps"]
+    _nonblank(out / "reward_vs_steps.png")
+    assert not (out / "gait").exists()
+
+
+def test_plot_of_a_whole_directory_picks_the_mode(exp, tmp_path):
+    # Three runs of two algorithms -> compare, RE-TD3 runs told apart by N.
+    rc = experiments.main(["plot", "--runs", str(exp["out"]), "--out", str(tmp_path / "all"), "--no-render"])
+    assert rc == 0
+    table = json.loads((tmp_path / "all" / "table.json").read_text())
+    assert table["mode"] == "compare"
+    assert sorted(r["label"] for r in table["rows"]) == ["RE-TD3 (N=2)", "RE-TD3 (N=4)", "TD3"]
+    # Two N of one algorithm -> ablate-n; default output beside the runs.
+    for name in ("retd3_n2", "retd3_n4"):
+        shutil.copytree(exp["out"] / name, tmp_path / "copy" / name)
+    rc = experiments.main(["plot", "--runs", str(tmp_path / "copy" / "retd3_n2"), str(tmp_path / "copy" / "retd3_n4"),
+                           "--no-render"])
+    assert rc == 0
+    table = json.loads((tmp_path / "copy" / "figures" / "ablate-n" / "table.json").read_text())
+    assert table["mode"] == "ablate-n" and [r["n_critics"] for r in table["rows"]] == [2, 4]
+
+
+# --- gait snapshots and video -----------------------------------------------------------------------
+
+
+def test_gait_filmstrips_show_the_evaluated_snapshots(exp):
+    _needs_gl()
+    data = json.loads((exp["compare"] / "figure_data.json").read_text())
+    for label, name in (("RE-TD3", "retd3_n4"), ("TD3", "td3")):
+        gait = data["gait"][label]
+        assert gait["seed"] == 0
+        evals = dict(_eval_rows(exp["out"] / name, 0))
+        assert sorted(map(int, gait["snapshots"])) == [80, 320]  # 2 spread over 80..320
+        for steps, info in gait["snapshots"].items():
+            path = Path(info["path"])
+            assert path == exp["compare"] / "gait" / name / f"gait_{int(steps):010d}.png"
+            # The rollout drawn is the evaluation episode of that snapshot (eval_episodes 1).
+            assert info["episode_return"] == pytest.approx(evals[int(steps)], rel=1e-3)
+            img = _nonblank(path)
+            w = render.DEFAULT_SIZE[0]
+            assert img.shape[1] == FRAMES * w
+            top = img.shape[0] - render.DEFAULT_SIZE[1] - 16  # title above, labels below
+            first, last = img[top:top + 200, :w], img[top:top + 200, (FRAMES - 1) * w:]
+            assert np.abs(first - last).mean() > 0.5, "the robot did not move between the first and last frame"
+    ab = json.loads((exp["ablate"] / "figure_data.json").read_text())["gait"]
+    assert set(ab) == {"N=2", "N=4"} and all(len(g["snapshots"]) == 1 and "video" not in g for g in ab.values())
+
+
+def test_rollout_video_is_the_final_evaluation_episode(exp):
+    _needs_gl()
+    data = json.loads((exp["compare"] / "figure_data.json").read_text())
+    for label, name in (("RE-TD3", "retd3_n4"), ("TD3", "td3")):
+        video = data["gait"][label]["video"]
+        fe = np.load(exp["out"] / name / "final_eval.npz")
+        assert video["episode_return"] == pytest.approx(float(fe["returns"][0, 0]), rel=1e-3)
+        assert video["episode_length"] == int(fe["lengths"][0, 0])
+        path = Path(video["path"])
+        assert path.parent == exp["compare"] / "gait" / name and path.suffix in (".mp4", ".gif")
+        expected_frames = len(range(0, video["episode_length"] + 1, 2))
+        assert video["frames"] == expected_frames
+        if path.suffix == ".gif":
+            frames = [np.asarray(f.convert("RGB"), float) for f in ImageSequence.Iterator(Image.open(path))]
+            assert len(frames) == expected_frames
+            assert frames[0].std() > 10 and np.abs(frames[0] - frames[-1]).mean() > 0.5
+        else:
+            assert path.stat().st_size > 1000
+
+
+def test_write_video_falls_back_to_gif_without_ffmpeg(tmp_path, monkeypatch):
+    monkeypatch.setattr(render.shutil, "which", lambda name: None)
+    frames = [np.full((24, 32, 3), v, np.uint8) for v in (0, 120, 240)]
+    path = render.write_video(frames, tmp_path / "v", fps=25)
+    assert path == tmp_path / "v.gif"
+    got = [np.asarray(f.convert("RGB")) for f in ImageSequence.Iterator(Image.open(path))]
+    assert [int(g.mean()) for g in got] == [0, 120, 240]
