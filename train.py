@@ -38,24 +38,23 @@ def json_dict(text: str) -> dict:
     return value
 
 
-def positive_float(text: str) -> float:
+def _number(text: str, strictly_positive: bool) -> float:
+    bound = "> 0" if strictly_positive else ">= 0"
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
-    if not value > 0:
-        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
+        value = float("nan")
+    if not (value > 0 if strictly_positive else value >= 0):  # also refuses nan
+        raise argparse.ArgumentTypeError(f"expected a number {bound}, got {text!r}")
     return value
+
+
+def positive_float(text: str) -> float:
+    return _number(text, strictly_positive=True)
 
 
 def non_negative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}") from None
-    if not value >= 0:
-        raise argparse.ArgumentTypeError(f"expected a number >= 0, got {text!r}")
-    return value
+    return _number(text, strictly_positive=False)
 
 
 def positive_int(text: str) -> int:
@@ -82,7 +81,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--run-name", default=None, help="run directory name (default <algo>_<date>-<time>)")
     p.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR",
                    help="continue the run in RUN_DIR from its last checkpoint (its saved config is used)")
-    p.add_argument("--eval-every", type=positive_int, default=None, help="env steps between evaluations (default total/25)")
+    p.add_argument("--eval-every", type=positive_int, default=None, help="env steps between evaluations (default total/10)")
     p.add_argument("--eval-episodes", type=positive_int, default=None, help="deterministic episodes per evaluation and seed (default 4)")
     p.add_argument("--checkpoint-every", type=positive_int, default=None, help="env steps between checkpoints (default total/10)")
     p.add_argument("--save-buffer", action="store_true", default=None, help="include the replay buffer in checkpoints")
@@ -117,13 +116,32 @@ def parser() -> argparse.ArgumentParser:
                    help='LaikagoWalk config overrides, e.g. \'{"episode_length": 300, "reward": {"velocity_scale": 250}}\'')
     p.add_argument("--snapshots", action="store_true", default=None,
                    help="export every seed's policy at every evaluation to RUN_DIR/snapshots/")
+    p.add_argument("--compile-cache", default=str(DEFAULT_COMPILE_CACHE), metavar="DIR",
+                   help=f"persistent XLA compilation cache; 'none' to compile afresh (default {DEFAULT_COMPILE_CACHE})")
     p.add_argument("--no-progress", dest="progress", action="store_false", default=None, help="no progress bar")
     return p
 
 
+DEFAULT_COMPILE_CACHE = Path.home() / ".cache" / "retd3_jax" / "xla"
+
+
+def use_compile_cache(directory: str) -> None:
+    """JAX's persistent compilation cache: a second run of the same shapes skips XLA compilation
+    (on the H100 35-50 s of every launch). An existing JAX_COMPILATION_CACHE_DIR wins."""
+    import os
+
+    if directory == "none" or os.environ.get("JAX_COMPILATION_CACHE_DIR"):
+        return
+    import jax
+
+    jax.config.update("jax_compilation_cache_dir", str(Path(directory).expanduser()))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    overrides = {k: v for k, v in vars(args).items() if k not in ("logdir", "run_name", "resume")}
+    overrides = {k: v for k, v in vars(args).items() if k not in ("logdir", "run_name", "resume", "compile_cache")}
+    use_compile_cache(args.compile_cache)
 
     from retd3_jax import runner
 

@@ -247,14 +247,8 @@ class LaikagoBullet:
         obs = self.observation(lin_acc)
         rpy = robot.quat_to_rpy(quat, np)
         progress = float(self.direction @ (pos[:2] - pos0[:2]))
-        r = self.reward_cfg
-        terms = {
-            "reward_velocity": r["velocity_weight"] * r["velocity_scale"] * progress,
-            "reward_orientation": r["orientation_weight"] * r["orientation_scale"] * float(robot.orientation_reward(rpy[0], rpy[1], np)),
-            "reward_energy": -r["energy_weight"] * r["energy_scale"] * energy,
-        }
-        t = self.termination
-        fell = bool(pos[2] < t["min_base_height"] or abs(rpy[0]) > t["max_tilt"] or abs(rpy[1]) > t["max_tilt"])
+        terms = {k: float(v) for k, v in robot.reward_terms(progress, rpy[0], rpy[1], energy, self.reward_cfg, self.dt).items()}
+        fell = bool(robot.has_fallen(pos[2], rpy[0], rpy[1], self.termination))
         if not finite:
             terms = dict.fromkeys(terms, 0.0)
         reward = sum(terms.values())

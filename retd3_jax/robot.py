@@ -142,6 +142,28 @@ def orientation_reward(roll, pitch, xp=np):
     return 1.0 - xp.tan(0.16 * (roll**2 + pitch**2))
 
 
+def reward_terms(progress, roll, pitch, energy, reward, dt, xp=np):
+    """The paper's three weighted terms of one control step, in both simulators.
+
+    progress: metres moved along the desired direction in the step; energy: joules spent in it;
+    reward: the env config's `reward` group. With `velocity_cap` > 0 (m/s; 0 keeps the paper's
+    unbounded r_v) progress beyond cap * dt earns nothing more.
+    """
+    if reward["velocity_cap"] > 0:
+        progress = xp.minimum(progress, reward["velocity_cap"] * dt)
+    return {
+        "reward_velocity": reward["velocity_weight"] * reward["velocity_scale"] * progress,
+        "reward_orientation": reward["orientation_weight"] * reward["orientation_scale"] * orientation_reward(roll, pitch, xp),
+        "reward_energy": -reward["energy_weight"] * reward["energy_scale"] * energy,
+    }
+
+
+def has_fallen(base_height, roll, pitch, termination):
+    """The fall (termination) rule of both simulators: base too low or tilted too far."""
+    t = termination
+    return (base_height < t["min_base_height"]) | (abs(roll) > t["max_tilt"]) | (abs(pitch) > t["max_tilt"])
+
+
 def foot_contacts(toe_heights, xp=np):
     """Binary contact per toe from the toe-centre height above the floor (same rule in both simulators)."""
     return (toe_heights < TOE_RADIUS + CONTACT_MARGIN).astype(xp.float32)

@@ -54,7 +54,7 @@ FIXED_CRITICS = {"td3": 2, "sac": 2, "ddpg": 1, "ppo": 1}  # ppo: its one value 
 REPLAY_RATIO = 16
 PARALLEL_CRITIC_LR = 3e-4
 PARALLEL_TOTAL_STEPS = 25_000_000
-EVALUATIONS_PER_RUN = 25  # default eval_every = total_steps / 25
+EVALUATIONS_PER_RUN = 10  # default eval_every = total_steps / 10 (an H100 evaluation takes ~2.5 s)
 CHECKPOINTS_PER_RUN = 10  # default checkpoint_every = total_steps / 10  # parallel preset: gradient samples per collected transition
 
 

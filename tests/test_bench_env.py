@@ -73,3 +73,19 @@ def test_pybullet_versus_mjx_throughput_toy_cpu(tmp_path):
     assert mjx["num_envs"] == 2 and _positive(mjx["steps_per_s"]) and _positive(mjx["compile_s"])
     assert math.isclose(mjx["vs_pybullet"], mjx["steps_per_s"] / bullet["steps_per_s"])
     assert math.isclose(result["pybullet_hours_for_paper_steps"], 1e6 / bullet["steps_per_s"] / 3600)
+
+
+def test_brax_peer_sac_runs_on_our_env_toy_cpu(tmp_path):
+    # Brax's SAC needs the bench-only device_put_replicated shim on our JAX; this keeps the peer
+    # benchmark runnable (its numbers come from the GPU, docs/benchmarks.md).
+    from bench import brax_peer
+
+    out = tmp_path / "brax.json"
+    result = brax_peer.main(["--algo", "sac", "--num-envs", "4", "--batch-size", "32", "--updates-per-step", "1",
+                             "--total-steps", "400", "--learning-starts", "64", "--hidden", "16", "16",
+                             "--episode-length", "30", "--eval-envs", "2", "--num-evals", "3", "--json", str(out)])
+    assert json.loads(out.read_text())["algo"] == "brax_sac"
+    steps = [s for _, s, _ in result["reports"]]
+    assert len(steps) == 3 and steps[0] == 0 and steps[-1] >= 400
+    assert _positive(result["env_steps_per_s"]) and _positive(result["wall_clock_s"])
+    assert math.isfinite(result["final_eval_reward"])

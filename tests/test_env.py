@@ -221,3 +221,23 @@ def test_tilt_terminates_far_before_the_orientation_pole(single, env):
     # Everywhere a live robot can be, r_o stays bounded and below its upright value.
     edge = env.config.termination.max_tilt
     assert 0.0 < robot.orientation_reward(edge, edge) < 1.0
+
+
+def test_reward_terms_and_fall_rule_shared_by_both_simulators():
+    from retd3_jax.envs.laikago import default_config
+
+    cfg = default_config()
+    r = cfg.reward
+    fast = robot.reward_terms(0.05, 0.1, -0.2, 3.0, r, 0.02)  # 2.5 m/s, 3 J
+    assert fast["reward_velocity"] == pytest.approx(0.3 * 500 * 0.05)
+    assert fast["reward_orientation"] == pytest.approx(0.5 * (1 - np.tan(0.16 * 0.05)))
+    assert fast["reward_energy"] == pytest.approx(-0.2 * 0.1 * 3.0)
+    capped = default_config()
+    capped.reward.velocity_cap = 1.0  # m/s: progress beyond 0.02 m per 0.02 s step earns nothing more
+    assert robot.reward_terms(0.05, 0.1, -0.2, 3.0, capped.reward, 0.02)["reward_velocity"] == pytest.approx(0.3 * 500 * 0.02)
+    assert robot.reward_terms(0.01, 0.1, -0.2, 3.0, capped.reward, 0.02)["reward_velocity"] == pytest.approx(0.3 * 500 * 0.01)
+    as_jax = robot.reward_terms(jnp.float32(0.05), 0.1, -0.2, 3.0, capped.reward, 0.02, jnp)
+    assert float(as_jax["reward_velocity"]) == pytest.approx(3.0, rel=1e-6)
+    t = cfg.termination
+    assert not robot.has_fallen(0.45, 0.1, 0.1, t)
+    assert robot.has_fallen(0.2, 0.0, 0.0, t) and robot.has_fallen(0.45, 0.0, -0.9, t) and robot.has_fallen(0.45, 0.9, 0.0, t)

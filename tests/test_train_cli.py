@@ -72,8 +72,8 @@ def test_presets_resolve_to_documented_sizes():
     # The parallel preset's learning defaults (docs/training.md has the H100 runs behind them).
     default = runner.resolve_config({})
     assert (default["critic_lr"], default["total_steps"]) == (3e-4, 25_000_000)
-    assert default["eval_every"] == 1_000_000 and default["checkpoint_every"] == 2_500_000
-    assert paper["eval_every"] == 40_000 and paper["checkpoint_every"] == 100_000
+    assert default["eval_every"] == 2_500_000 and default["checkpoint_every"] == 2_500_000
+    assert paper["eval_every"] == 100_000 and paper["checkpoint_every"] == 100_000
     sac, ddpg = runner.resolve_config({"algo": "sac"}), runner.resolve_config({"algo": "ddpg"})
     assert (sac["n_critics"], sac["policy_delay"], sac["alpha"]) == (2, 1, 0.2)
     assert (ddpg["n_critics"], ddpg["policy_delay"]) == (1, 1)

@@ -50,6 +50,7 @@ def default_config() -> config_dict.ConfigDict:
             velocity_scale=500.0,
             orientation_scale=1.0,
             energy_scale=0.1,
+            velocity_cap=0.0,  # m/s; 0: the paper's unbounded r_v (see robot.reward_terms)
             direction=(1.0, 0.0),
         ),
         termination=config_dict.create(min_base_height=0.25, max_tilt=0.8),
@@ -173,16 +174,9 @@ class LaikagoWalk(Env):
         obs = self._observation(data, lin_acc)
         rpy = robot.quat_to_rpy(data.qpos[3:7], jnp)
         progress = jnp.dot(self._direction, data.qpos[:2] - before.qpos[:2])
-        r = cfg.reward
-        terms = {
-            "reward_velocity": r.velocity_weight * r.velocity_scale * progress,
-            "reward_orientation": r.orientation_weight * r.orientation_scale * robot.orientation_reward(rpy[0], rpy[1], jnp),
-            "reward_energy": -r.energy_weight * r.energy_scale * energy,
-        }
+        terms = robot.reward_terms(progress, rpy[0], rpy[1], energy, cfg.reward, self.dt, jnp)
         reward = jnp.where(finite, sum(terms.values()), 0.0)
-
-        t = cfg.termination
-        fell = (data.qpos[2] < t.min_base_height) | (jnp.abs(rpy[0]) > t.max_tilt) | (jnp.abs(rpy[1]) > t.max_tilt)
+        fell = robot.has_fallen(data.qpos[2], rpy[0], rpy[1], cfg.termination)
         done = (fell | ~finite).astype(jnp.float32)
         position = data.qpos[:2]
         metrics = {
@@ -195,6 +189,9 @@ class LaikagoWalk(Env):
             "fell": fell.astype(jnp.float32),
             "nonfinite": (~finite).astype(jnp.float32),
         }
+        # Metrics other wrappers put in (Brax's own training wrappers add some) are kept: the state's
+        # pytree structure may not change from step to step under a scan.
+        metrics = {**state.metrics, **metrics}
         return state.replace(pipeline_state=data, obs=obs, reward=reward, done=done, metrics=metrics)
 
     # --- pieces -------------------------------------------------------------------------------

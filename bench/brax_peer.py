@@ -1,0 +1,126 @@
+"""Peer learners: Brax's own SAC and PPO trained on our LaikagoWalk, for side-by-side throughput.
+
+    python -m bench.brax_peer --algo sac --num-envs 4096 --batch-size 4096 --updates-per-step 16 \
+        --total-steps 2e6 --json OUT.json
+
+Brax 0.14.2's training agents call `jax.device_put_replicated`, which JAX 0.10 removed. This file
+(benchmarks only, never the package) puts back a stand-in with the old meaning (stack `x` once per
+device, put the stack on those devices) before importing them; nothing else of Brax is changed.
+Reported: env steps/s between the first and the last progress report (so compilation and the first
+evaluation are excluded, as our `steps_per_sec` excludes them), wall clock from the call to the
+end including compilation, and the final evaluation reward Brax reports. Settings are matched to
+ours where Brax has them: num_envs, batch size, gradient updates per env step, learning rate,
+discount, tau, network sizes (256-256), episode length 600; Brax's own defaults otherwise (e.g. its
+SAC learns alpha). Runs on the CPU at toy size in the tests.
+"""
+
+from __future__ import annotations
+
+import argparse
+import functools
+import json
+import time
+from pathlib import Path
+
+
+def install_device_put_replicated_shim() -> bool:
+    """Give JAX back `device_put_replicated(x, devices)` if it lacks it; True if installed."""
+    import jax
+    import jax.numpy as jnp
+
+    if hasattr(jax, "device_put_replicated"):
+        return False
+
+    def device_put_replicated(x, devices):
+        devices = list(devices)
+        sharding = jax.sharding.NamedSharding(jax.sharding.Mesh(devices, ("d",)), jax.sharding.PartitionSpec("d"))
+        return jax.device_put(jax.tree.map(lambda a: jnp.stack([jnp.asarray(a)] * len(devices)), x), sharding)
+
+    jax.device_put_replicated = device_put_replicated
+    return True
+
+
+def run(args) -> dict:
+    import jax
+
+    shimmed = install_device_put_replicated_shim()
+    from brax.training.agents.ppo import networks as ppo_networks
+    from brax.training.agents.ppo import train as ppo_train
+    from brax.training.agents.sac import networks as sac_networks
+    from brax.training.agents.sac import train as sac_train
+
+    from retd3_jax import envs
+
+    env = envs.make("LaikagoWalk", episode_length=args.episode_length)
+    reports: list[tuple[float, int, float]] = []
+
+    def progress(step, metrics):
+        reports.append((time.time(), int(step), float(metrics.get("eval/episode_reward", float("nan")))))
+        print(f"  {args.algo} step {int(step):>10,}  eval reward {reports[-1][2]:8.1f}", flush=True)
+
+    hidden = tuple(args.hidden)
+    start = time.time()
+    if args.algo == "sac":
+        sac_train.train(
+            environment=env, num_timesteps=args.total_steps, episode_length=args.episode_length,
+            num_envs=args.num_envs, num_eval_envs=args.eval_envs, learning_rate=args.lr, discounting=0.99,
+            batch_size=args.batch_size, grad_updates_per_step=args.updates_per_step, tau=0.005,
+            min_replay_size=args.learning_starts, max_replay_size=args.buffer_size, num_evals=args.num_evals,
+            seed=args.seed, progress_fn=progress, deterministic_eval=True,
+            network_factory=functools.partial(sac_networks.make_sac_networks, hidden_layer_sizes=hidden),
+        )
+    else:
+        ppo_train.train(
+            environment=env, num_timesteps=args.total_steps, episode_length=args.episode_length,
+            num_envs=args.num_envs, num_eval_envs=args.eval_envs, learning_rate=args.lr, discounting=0.99,
+            unroll_length=args.unroll_length, batch_size=args.ppo_batch_size, num_minibatches=args.ppo_minibatches,
+            num_updates_per_batch=args.ppo_epochs, normalize_observations=True, num_evals=args.num_evals,
+            seed=args.seed, progress_fn=progress, deterministic_eval=True,
+            network_factory=functools.partial(ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=hidden,
+                                              value_hidden_layer_sizes=hidden),
+        )
+    wall = time.time() - start
+    steady = None
+    if len(reports) >= 3:  # from the 2nd report on: compilation and the first evaluation excluded
+        (t0, s0, _), (t1, s1, _) = reports[1], reports[-1]
+        steady = (s1 - s0) / (t1 - t0) if t1 > t0 else None
+    return {
+        "algo": f"brax_{args.algo}", "num_envs": args.num_envs, "batch_size": args.batch_size,
+        "updates_per_step": args.updates_per_step, "total_steps": args.total_steps, "wall_clock_s": wall,
+        "env_steps_per_s": steady, "reports": reports, "final_eval_reward": reports[-1][2] if reports else None,
+        "shim_installed": shimmed, "device": str(jax.devices()[0].device_kind), "jax": jax.__version__,
+    }
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--algo", choices=["sac", "ppo"], default="sac")
+    p.add_argument("--num-envs", type=int, default=4096)
+    p.add_argument("--batch-size", type=int, default=4096, help="SAC gradient batch")
+    p.add_argument("--updates-per-step", type=int, default=16, help="SAC gradient updates per batched env step")
+    p.add_argument("--total-steps", type=float, default=2e6)
+    p.add_argument("--learning-starts", type=int, default=10_000)
+    p.add_argument("--buffer-size", type=int, default=1_000_000)
+    p.add_argument("--lr", type=float, default=3e-4)
+    p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
+    p.add_argument("--episode-length", type=int, default=600)
+    p.add_argument("--eval-envs", type=int, default=16)
+    p.add_argument("--num-evals", type=int, default=5, help="progress reports (Brax evaluates at each)")
+    p.add_argument("--unroll-length", type=int, default=32, help="PPO")
+    p.add_argument("--ppo-batch-size", type=int, default=256, help="PPO: Brax's batch_size (envs per minibatch x unroll)")
+    p.add_argument("--ppo-minibatches", type=int, default=8)
+    p.add_argument("--ppo-epochs", type=int, default=4)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--json", type=Path, default=None)
+    args = p.parse_args(argv)
+    args.total_steps = int(args.total_steps)
+    result = run(args)
+    print(json.dumps({k: v for k, v in result.items() if k != "reports"}, indent=1))
+    if args.json:
+        args.json.parent.mkdir(parents=True, exist_ok=True)
+        args.json.write_text(json.dumps(result, indent=2))
+    return result
+
+
+if __name__ == "__main__":
+    main()
