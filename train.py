@@ -138,10 +138,58 @@ def use_compile_cache(directory: str) -> None:
     jax.config.update("jax_persistent_cache_min_compile_time_secs", 1.0)
 
 
+CPU_SAFE_BATCH = 128  # measured limit, see avoid_cpu_deadlock
+
+
+def gpu_backend_installed() -> bool:
+    """Whether a JAX GPU/TPU plugin is installed, found without creating any JAX backend."""
+    from importlib import metadata
+
+    return any(d.metadata["Name"].lower().startswith(("jax-cuda", "jax_cuda", "jax-rocm", "libtpu"))
+               for d in metadata.distributions())
+
+
+def avoid_cpu_deadlock(batch: int) -> bool:
+    """Pin this process to one core when a CPU-only JAX would run MJX batches above CPU_SAFE_BATCH.
+
+    Measured here (jax 0.10.2 CPU, mujoco-mjx 3.17, 2 cores): a jitted scan of vmapped `mjx.step`
+    on our model never returns for batches of 136 or more (every XLA worker parked on a futex;
+    128 runs in 0.04 s), with or without --xla_cpu_multi_thread_eigen=false or async dispatch off,
+    and runs normally when the process is limited to one core. XLA sizes its CPU thread pool from
+    the affinity when its client starts, so this must run before the first JAX computation.
+    Returns True if it pinned.
+    """
+    import os
+
+    platforms = os.environ.get("JAX_PLATFORMS", "")
+    cpu_only = platforms == "cpu" or (not platforms and not gpu_backend_installed())
+    if batch <= CPU_SAFE_BATCH or not cpu_only or not hasattr(os, "sched_setaffinity"):
+        return False
+    cores = os.sched_getaffinity(0)
+    if len(cores) > 1:
+        os.sched_setaffinity(0, {min(cores)})
+        print(f"train.py: CPU-only JAX with {batch} envs in a batch: running XLA on one core (XLA CPU "
+              f"deadlocks on MJX batches above {CPU_SAFE_BATCH} with several threads; see train.py)", file=sys.stderr)
+    return True
+
+
+def _batch_of(args) -> int:
+    """Envs x seeds this invocation will simulate at once (from the saved run on --resume)."""
+    num_envs, seeds = args.num_envs, args.seeds
+    if args.resume is not None:
+        try:
+            saved = json.loads((args.resume / "config.json").read_text())
+            num_envs, seeds = saved["num_envs"], saved["seeds"]
+        except (OSError, ValueError, KeyError, TypeError):
+            pass  # the runner reports what is wrong with the run directory
+    return (num_envs or (1 if args.preset == "paper" else 512)) * len(seeds or [0])
+
+
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     overrides = {k: v for k, v in vars(args).items() if k not in ("logdir", "run_name", "resume", "compile_cache")}
     use_compile_cache(args.compile_cache)
+    avoid_cpu_deadlock(_batch_of(args))
 
     from retd3_jax import runner
 

@@ -1,6 +1,6 @@
 """The paper's simulator against ours: PyBullet Laikago env steps/s on one CPU core versus LaikagoWalk.
 
-    python -m bench.pybullet_throughput --steps 2000 --mjx-envs 1 64 512 --json docs/data/pybullet_vs_mjx_cpu.json
+    python -m bench.pybullet_throughput --steps 3000 --mjx-envs 1 64 128 --json docs/data/pybullet_vs_mjx_cpu.json
 
 PyBullet side: `retd3_jax.pybullet_sim.LaikagoBullet` (the validator's env: the same 5 substeps of
 the PD controller, observation and reward per control step), the zero-residual policy, episodes
@@ -15,7 +15,9 @@ budget) would take at that rate, and the ratios to PyBullet. Runs at toy size in
 from __future__ import annotations
 
 import argparse
+import concurrent.futures
 import json
+import multiprocessing
 import os
 import sys
 import time
@@ -43,6 +45,17 @@ def pybullet_rate(steps: int, seed: int) -> dict:
                 resets += 1
         elapsed = time.perf_counter() - start
     return {"steps": steps, "seconds": elapsed, "steps_per_s": steps / elapsed, "resets": resets}
+
+
+def _pinned_pybullet_rate(steps: int, seed: int) -> dict:
+    pinned = False
+    if hasattr(os, "sched_setaffinity"):
+        try:
+            os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})
+            pinned = True
+        except OSError:
+            pass
+    return {**pybullet_rate(steps, seed), "pinned_to_one_core": pinned}
 
 
 def mjx_rate(num_envs: int, scan_steps: int, repeats: int) -> dict:
@@ -79,7 +92,8 @@ def mjx_rate(num_envs: int, scan_steps: int, repeats: int) -> dict:
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--steps", type=int, default=2000, help="PyBullet control steps timed")
-    p.add_argument("--mjx-envs", type=int, nargs="+", default=[1, 64, 512], help="LaikagoWalk batch sizes")
+    p.add_argument("--mjx-envs", type=int, nargs="+", default=[1, 64, 128],
+                   help="LaikagoWalk batch sizes (on a multi-core CPU at most 128: train.py avoid_cpu_deadlock)")
     p.add_argument("--scan-steps", type=int, default=50, help="control steps per timed jitted call")
     p.add_argument("--repeats", type=int, default=3)
     p.add_argument("--seed", type=int, default=0)
@@ -88,17 +102,10 @@ def main(argv: list[str] | None = None) -> dict:
     if args.steps < 1 or args.scan_steps < 1 or args.repeats < 1 or min(args.mjx_envs) < 1:
         p.error("--steps, --scan-steps, --repeats and --mjx-envs must be positive")
 
-    pinned = False
-    if hasattr(os, "sched_setaffinity"):
-        try:
-            os.sched_setaffinity(0, {min(os.sched_getaffinity(0))})  # PyBullet on one core, as the paper ran it
-            pinned = True
-        except OSError:
-            pass
-    bullet = pybullet_rate(args.steps, args.seed)
-    bullet["pinned_to_one_core"] = pinned
-    if pinned:
-        os.sched_setaffinity(0, set(range(os.cpu_count() or 1)))
+    # PyBullet in a child process pinned to one core, as the paper ran it; pinning this process
+    # instead would leave XLA's thread pools pinned too.
+    with concurrent.futures.ProcessPoolExecutor(1, mp_context=multiprocessing.get_context("spawn")) as pool:
+        bullet = pool.submit(_pinned_pybullet_rate, args.steps, args.seed).result()
     print(f"pybullet (1 core): {bullet['steps_per_s']:,.0f} control steps/s; 1M steps in "
           f"{PAPER_STEPS / bullet['steps_per_s'] / 3600:.2f} h", flush=True)
     mjx = []

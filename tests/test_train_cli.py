@@ -249,3 +249,16 @@ def test_sigterm_stops_after_the_chunk_with_a_checkpoint(tmp_path):
     assert stopped and "--resume" in stopped[0]
     steps = int(stopped[0].split()[2].replace(",", ""))
     assert _checkpoint_steps(run)[-1] == steps  # the state at the stop is saved, not only the last periodic one
+
+
+def test_cpu_deadlock_guard_pins_large_cpu_batches_to_one_core():
+    # In a fresh process (the guard changes the process's CPU affinity, and must run before JAX
+    # computes anything): above CPU_SAFE_BATCH on a CPU-only JAX it pins to one core, below it not.
+    code = ("import os, train; pinned = train.avoid_cpu_deadlock({n}); "
+            "print(pinned, len(os.sched_getaffinity(0)))")
+    env = dict(os.environ, JAX_PLATFORMS="cpu")
+    cores = len(os.sched_getaffinity(0))
+    for n, expected in ((train.CPU_SAFE_BATCH, f"False {cores}"), (train.CPU_SAFE_BATCH + 1, "True 1")):
+        out = subprocess.run([sys.executable, "-c", code.format(n=n)], cwd=ROOT, env=env, capture_output=True,
+                             text=True, check=True).stdout.split("\n")[-2]
+        assert out == expected, (n, out)
