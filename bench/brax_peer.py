@@ -22,6 +22,8 @@ import json
 import time
 from pathlib import Path
 
+from bench.common import write_json
+
 
 def install_device_put_replicated_shim() -> bool:
     """Give JAX back `device_put_replicated(x, devices)` if it lacks it; True if installed."""
@@ -116,9 +118,7 @@ def main(argv: list[str] | None = None) -> dict:
     args.total_steps = int(args.total_steps)
     result = run(args)
     print(json.dumps({k: v for k, v in result.items() if k != "reports"}, indent=1))
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2))
+    write_json(args.json, result)
     return result
 
 

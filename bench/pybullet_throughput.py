@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from bench.common import write_json
+
 ROOT = Path(__file__).resolve().parent.parent
 PAPER_STEPS = 1_000_000
 
@@ -122,9 +124,7 @@ def main(argv: list[str] | None = None) -> dict:
               "pybullet_hours_for_paper_steps": PAPER_STEPS / bullet["steps_per_s"] / 3600,
               "cpu_count": os.cpu_count(), "jax": jax.__version__, "pybullet_api": pybullet.getAPIVersion(),
               "command": " ".join([Path(sys.argv[0]).name, *(argv if argv is not None else sys.argv[1:])])}
-    if args.json:
-        args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(result, indent=2))
+    write_json(args.json, result)
     return result
 
 

@@ -46,8 +46,10 @@ def single(args) -> dict:
     sys.path.insert(0, str(ROOT))
     from retd3_jax import runner
 
-    overrides = dict(num_envs=args.num_envs[0], total_steps=args.total_steps, seeds=args.seeds, progress=False,
+    overrides = dict(algo=args.algo, num_envs=args.num_envs[0], total_steps=args.total_steps, seeds=args.seeds, progress=False,
                      eval_every=args.eval_every, checkpoint_every=10 * args.total_steps, eval_episodes=args.eval_episodes)
+    if args.critic_lr:
+        overrides["critic_lr"] = args.critic_lr
     if args.buffer_size:
         overrides["buffer_size"] = args.buffer_size
     if args.episode_length:
@@ -66,7 +68,7 @@ def single(args) -> dict:
     walking = [r for r in seed0 if is_walking(r, episode_length)]
     stats = jax.devices()[0].memory_stats() or {}
     out = {
-        "num_envs": cfg["num_envs"], "batch_size": cfg["batch_size"], "updates_per_step": cfg["updates_per_step"],
+        "algo": cfg["algo"], "num_envs": cfg["num_envs"], "batch_size": cfg["batch_size"], "updates_per_step": cfg["updates_per_step"],
         "seeds": len(args.seeds), "total_steps": summary["env_steps"],
         "wall_clock_s": float(seed0[-1]["wall_time"]), "process_s": time.time() - start,
         "env_steps_per_s": float(np.median(sps)),
@@ -87,6 +89,8 @@ def single(args) -> dict:
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--num-envs", type=int, nargs="+", default=[1024, 4096, 16384])
+    p.add_argument("--algo", default="retd3", help="any train.py --algo (the learner comparison of docs/benchmarks.md)")
+    p.add_argument("--critic-lr", type=float, default=None, help="default: the preset's")
     p.add_argument("--total-steps", type=int, default=1_000_000)
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
     p.add_argument("--eval-every", type=int, default=200_000)
@@ -134,7 +138,9 @@ def main() -> None:
 def _child_argv(n: int, args) -> list[str]:
     cmd = [sys.executable, __file__, "--single", "--num-envs", str(n), "--total-steps", str(args.total_steps),
            "--eval-every", str(args.eval_every), "--eval-episodes", str(args.eval_episodes),
-           "--seeds", *map(str, args.seeds)]
+           "--seeds", *map(str, args.seeds), "--algo", args.algo]
+    if args.critic_lr:
+        cmd += ["--critic-lr", str(args.critic_lr)]
     if args.buffer_size:
         cmd += ["--buffer-size", str(args.buffer_size)]
     if args.episode_length:

@@ -89,3 +89,19 @@ def test_brax_peer_sac_runs_on_our_env_toy_cpu(tmp_path):
     assert len(steps) == 3 and steps[0] == 0 and steps[-1] >= 400
     assert _positive(result["env_steps_per_s"]) and _positive(result["wall_clock_s"])
     assert math.isfinite(result["final_eval_reward"])
+
+
+def test_train_throughput_toy_cpu(tmp_path):
+    import subprocess
+    import sys
+
+    out = tmp_path / "train.json"
+    root = BENCH.parent.parent
+    subprocess.run([sys.executable, str(root / "bench" / "train_throughput.py"), "--algo", "td3", "--num-envs", "8",
+                    "--total-steps", "512", "--eval-every", "256", "--eval-episodes", "1", "--buffer-size", "2048",
+                    "--episode-length", "50", "--hidden", "16", "16", "--json", str(out)], check=True, cwd=root)
+    (r,) = json.loads(out.read_text())
+    assert r["algo"] == "td3" and r["num_envs"] == 8 and r["total_steps"] >= 512
+    for key in ("env_steps_per_s", "s_per_1M_steps", "wall_clock_s", "compile_s"):
+        assert _positive(r[key]), key
+    assert math.isfinite(r["final_eval_return"]) and len(r["eval_curve"]) >= 2
