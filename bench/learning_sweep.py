@@ -14,7 +14,6 @@ experiments in docs/training.md; runs on the CPU at toy size (tests/test_bench_l
 from __future__ import annotations
 
 import argparse
-import csv
 import json
 import math
 import shlex
@@ -25,6 +24,8 @@ import time
 from collections import defaultdict
 from pathlib import Path
 
+from retd3_jax.figures import read_metrics
+
 ROOT = Path(__file__).resolve().parent.parent
 KEEP = ("config.json", "metrics.csv", "summary.json", "policy.npz", "final_eval.npz")
 EVAL_COLUMNS = ("eval_return", "eval_length", "eval_forward_distance", "eval_y_deviation", "eval_com_band")
@@ -33,13 +34,12 @@ EVAL_COLUMNS = ("eval_return", "eval_length", "eval_forward_distance", "eval_y_d
 def eval_curve(metrics_csv: Path) -> list[dict]:
     """Per evaluation: env_steps, wall_time (s since launch) and each EVAL_COLUMNS value, averaged over seeds."""
     by_step: dict[int, dict[str, list[float]]] = defaultdict(lambda: defaultdict(list))
-    with open(metrics_csv, newline="") as f:
-        for row in csv.DictReader(f):  # one row per report and seed
-            if row.get("eval_return") in (None, ""):
-                continue
-            for k in EVAL_COLUMNS + ("wall_time",):
-                if row.get(k) not in (None, "") and math.isfinite(float(row[k])):
-                    by_step[int(float(row["env_steps"]))][k].append(float(row[k]))
+    for row in read_metrics(metrics_csv):  # one row per report and seed
+        if not math.isfinite(row.get("eval_return", math.nan)):
+            continue
+        for k in EVAL_COLUMNS + ("wall_time",):
+            if math.isfinite(row.get(k, math.nan)):
+                by_step[int(row["env_steps"])][k].append(row[k])
     return [{"env_steps": step, **{k: sum(v) / len(v) for k, v in cols.items()}}
             for step, cols in sorted(by_step.items())]
 

@@ -453,7 +453,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
     total = cfg["total_steps"]
     next_eval = (env_steps // cfg["eval_every"] + 1) * cfg["eval_every"]
     next_ckpt = (env_steps // cfg["checkpoint_every"] + 1) * cfg["checkpoint_every"]
-    eval_key = evaluation_key(seeds)
+    eval_keys = jax.random.split(evaluation_key(seeds), len(seeds))  # one per seed, the same at every evaluation
     latest_eval = float("nan")
 
     stop = {"requested": False}
@@ -466,7 +466,6 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
     # XLA compiles outside the GIL: building the evaluation beside the chunk saves its whole
     # compile time (on the GPU about as long as the chunk's) from the wall clock.
     with concurrent.futures.ThreadPoolExecutor(1) as pool:
-        eval_keys = jax.random.split(eval_key, len(seeds))
         evaluate_compiling = pool.submit(lambda: evaluate.lower(ts.agent.actor_params, eval_keys).compile())
         train_chunk = train_chunk.lower(ts).compile()
         evaluate = evaluate_compiling.result()
@@ -482,7 +481,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
             sps = per_chunk * len(seeds) / (time.time() - chunk_start)
             rows = [dict(_train_row(metrics, s), steps_per_sec=sps, wall_time=time.time() - t0) for s in range(len(seeds))]
             if env_steps >= next_eval or env_steps >= total:
-                ev = eval_summary(evaluate(ts.agent.actor_params, jax.random.split(eval_key, len(seeds))))
+                ev = eval_summary(evaluate(ts.agent.actor_params, eval_keys))
                 for r, e in zip(rows, ev):
                     r.update(e)
                 latest_eval = float(np.mean([e["eval_return"] for e in ev]))
@@ -513,7 +512,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
         print(f"stopped at {env_steps:,} env steps; {saved}. Continue with: python train.py --resume {run_dir}")
         return {"stopped": True, "env_steps": env_steps}
 
-    return finish(cfg, run_dir, env, ts, evaluate, eval_key, log.rows, time.time() - t0)
+    return finish(cfg, run_dir, env, ts, evaluate, eval_keys, log.rows, time.time() - t0)
 
 
 def export_policies(cfg, env, ts, per_seed_eval, directory: Path, pattern: str) -> list[Path]:
@@ -535,9 +534,9 @@ def evaluation_key(seeds: list[int]) -> jax.Array:
     return jax.random.PRNGKey(10_000 + list(seeds)[0])
 
 
-def finish(cfg, run_dir: Path, env, ts, evaluate, eval_key, rows, wall_time: float) -> dict[str, Any]:
+def finish(cfg, run_dir: Path, env, ts, evaluate, eval_keys, rows, wall_time: float) -> dict[str, Any]:
     seeds = list(cfg["seeds"])
-    result = evaluate(ts.agent.actor_params, jax.random.split(eval_key, len(seeds)))
+    result = evaluate(ts.agent.actor_params, eval_keys)
     per_seed = eval_summary(result)
     r = jax.tree.map(np.asarray, result)
     np.savez_compressed(run_dir / "final_eval.npz", seeds=np.array(seeds), returns=r.returns, lengths=r.lengths,

@@ -22,20 +22,18 @@ from jax.sharding import Mesh
 from jax.sharding import PartitionSpec as P
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from toy_envs import TOY_EPISODE_LENGTH, TOY_NUM_CHUNKS, TOY_NUM_EVAL, PointMass, count_primitive, toy_train_config  # noqa: E402
+from toy_envs import TOY_EPISODE_LENGTH as EPISODE_LENGTH  # noqa: E402
+from toy_envs import TOY_NUM_CHUNKS as NUM_CHUNKS  # noqa: E402
+from toy_envs import TOY_NUM_EVAL as NUM_EVAL  # noqa: E402
+from toy_envs import count_primitive, toy_point_mass, toy_train_config  # noqa: E402
 
 from retd3_jax.agents import AgentConfig  # noqa: E402
 from retd3_jax.agents.off_policy import init_agent, update  # noqa: E402
 from retd3_jax.agents.replay import Transition  # noqa: E402
-from retd3_jax.envs.wrappers import wrap_for_training  # noqa: E402
 from retd3_jax.training import DEVICE_AXIS, TrainConfig, make_evaluate, make_multi_seed  # noqa: E402
 
-EPISODE_LENGTH = TOY_EPISODE_LENGTH
-NUM_EVAL = TOY_NUM_EVAL
-BASE_ENV = PointMass()
-POINT_MASS = wrap_for_training(BASE_ENV, EPISODE_LENGTH)
+BASE_ENV, POINT_MASS = toy_point_mass()
 CONFIG = toy_train_config()
-NUM_CHUNKS = TOY_NUM_CHUNKS
 SEEDS = (0, 1)
 
 

@@ -2,20 +2,18 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from toy_envs import TOY_EPISODE_LENGTH, TOY_NUM_CHUNKS, TOY_NUM_EVAL, PointMass, count_primitive, toy_train_config
+from toy_envs import TOY_EPISODE_LENGTH as EPISODE_LENGTH
+from toy_envs import TOY_NUM_CHUNKS as NUM_CHUNKS
+from toy_envs import TOY_NUM_EVAL as NUM_EVAL
+from toy_envs import count_primitive, toy_point_mass, toy_train_config
 
 from retd3_jax.agents import AgentConfig
-from retd3_jax.envs.wrappers import wrap_for_training
 from retd3_jax.training import TrainConfig, evaluate, make_multi_seed, make_pure_train_fns, make_train_fns
 
 # Compiling init / train_chunk / evaluate dominates CPU time, so every test below shares one
 # training run (and one compilation of each function) wherever it can.
-EPISODE_LENGTH = TOY_EPISODE_LENGTH
-NUM_EVAL = TOY_NUM_EVAL
-BASE_ENV = PointMass()
-POINT_MASS = wrap_for_training(BASE_ENV, EPISODE_LENGTH)
+BASE_ENV, POINT_MASS = toy_point_mass()
 CONFIG = toy_train_config()
-NUM_CHUNKS = TOY_NUM_CHUNKS
 SNAPSHOT_CHUNK = 2  # the multi-seed test compares against the single-seed run after this many chunks
 
 

@@ -87,6 +87,14 @@ TOY_NUM_EVAL = 128
 TOY_NUM_CHUNKS = 8
 
 
+def toy_point_mass():
+    """(base env, env wrapped for training) of the shared point-mass run."""
+    from retd3_jax.envs.wrappers import wrap_for_training
+
+    base = PointMass()
+    return base, wrap_for_training(base, TOY_EPISODE_LENGTH)
+
+
 def count_primitive(jaxpr, name: str) -> int:
     """Occurrences of a primitive in a jaxpr, nested jaxprs (scan bodies, cond branches, jit) included."""
     n = 0
