@@ -152,10 +152,10 @@ def gpu_backend_installed() -> bool:
 def avoid_cpu_deadlock(batch: int) -> bool:
     """Pin this process to one core when a CPU-only JAX would run MJX batches above CPU_SAFE_BATCH.
 
-    Measured here (jax 0.10.2 CPU, mujoco-mjx 3.17, 2 cores): a jitted scan of vmapped `mjx.step`
-    on our model never returns for batches of 136 or more (every XLA worker parked on a futex;
-    128 runs in 0.04 s), with or without --xla_cpu_multi_thread_eigen=false or async dispatch off,
-    and runs normally when the process is limited to one core. XLA sizes its CPU thread pool from
+    Measured here (jax 0.10.2 CPU, mujoco-mjx 3.17, 2 cores; docs/benchmarks.md): a jitted scan of
+    vmapped `mjx.step` on our model can hang for good at batches above 128 (intermittently; every
+    XLA worker parked on a futex), with or without --xla_cpu_multi_thread_eigen=false or async
+    dispatch off, and runs normally when the process is limited to one core. XLA sizes its CPU thread pool from
     the affinity when its client starts, so this must run before the first JAX computation.
     Returns True if it pinned.
     """
@@ -169,7 +169,7 @@ def avoid_cpu_deadlock(batch: int) -> bool:
     if len(cores) > 1:
         os.sched_setaffinity(0, {min(cores)})
         print(f"train.py: CPU-only JAX with {batch} envs in a batch: running XLA on one core (XLA CPU "
-              f"deadlocks on MJX batches above {CPU_SAFE_BATCH} with several threads; see train.py)", file=sys.stderr)
+              f"can deadlock on MJX batches above {CPU_SAFE_BATCH} with several threads; see train.py)", file=sys.stderr)
     return True
 
 

@@ -105,3 +105,10 @@ def test_train_throughput_toy_cpu(tmp_path):
     for key in ("env_steps_per_s", "s_per_1M_steps", "wall_clock_s", "compile_s"):
         assert _positive(r[key]), key
     assert math.isfinite(r["final_eval_return"]) and len(r["eval_curve"]) >= 2
+
+
+def test_cpu_mjx_batch_probe_toy():
+    from bench import cpu_mjx_batch_probe
+
+    (seconds,) = cpu_mjx_batch_probe.main(["--num-envs", "8", "--timeout", "300"]).values()
+    assert _positive(seconds)
