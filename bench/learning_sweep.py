@@ -8,7 +8,12 @@ Each `--run NAME ARGS` is one `train.py` process (own compile, own run directory
 its KEEP files are deleted (checkpoints, TensorBoard, per-seed policies) and DIR/sweep.json is rewritten, so a
 sweep cut off part way keeps every finished run. Printed per run: wall clock, and per evaluation
 env steps, return, episode length and forward distance (mean over seeds). Used for the learning
-experiments in docs/training.md; runs on the CPU at toy size (tests/test_bench_learning.py).
+experiments in docs/training.md; runs on the CPU at toy size (tests/test_train_cli.py).
+
+`--parallel K` runs K processes at once, each given 1/K of the accelerator's memory: their
+compilations overlap on the host's cores and small learners share the GPU, so a sweep of learning
+curves fits a short device call. Their wall clocks and steps/s are then shared and not comparable
+with a run alone; time-to-result numbers come from runs without it.
 """
 
 from __future__ import annotations
@@ -16,12 +21,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import shlex
 import shutil
 import subprocess
 import sys
 import time
 from collections import defaultdict
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 from retd3_jax.figures import read_metrics
@@ -44,16 +51,20 @@ def eval_curve(metrics_csv: Path) -> list[dict]:
             for step, cols in sorted(by_step.items())]
 
 
-def run_one(name: str, args: list[str], out: Path, timeout: float) -> dict:
+def run_one(name: str, args: list[str], out: Path, timeout: float, parallel: int = 1) -> dict:
     if "--checkpoint-every" not in args:
         args = args + ["--checkpoint-every", "1e9"]
     if "--no-progress" not in args:
         args = args + ["--no-progress"]
     cmd = [sys.executable, str(ROOT / "train.py"), *args, "--logdir", str(out), "--run-name", name]
     print(f"== {name}: {shlex.join(cmd[1:])}", flush=True)
+    env = dict(os.environ)
+    if parallel > 1:
+        env.update(XLA_PYTHON_CLIENT_MEM_FRACTION=f"{0.9 / parallel:.3f}", XLA_PYTHON_CLIENT_PREALLOCATE="false")
     start = time.time()
     try:
-        rc = subprocess.run(cmd, cwd=ROOT, timeout=timeout).returncode
+        with open(out / f"{name}.log", "w") as log:
+            rc = subprocess.run(cmd, cwd=ROOT, timeout=timeout, env=env, stdout=log, stderr=subprocess.STDOUT).returncode
     except subprocess.TimeoutExpired:
         rc = "timeout"
     wall = time.time() - start
@@ -66,11 +77,16 @@ def run_one(name: str, args: list[str], out: Path, timeout: float) -> dict:
     if (run_dir / "summary.json").is_file():
         summary = json.loads((run_dir / "summary.json").read_text())
     result = {"name": name, "args": args, "rc": rc, "wall_s": round(wall, 1), "curve": curve, "summary": summary}
-    print(f"-- {name}: rc {rc}, {wall:.0f} s")
+    lines = [f"-- {name}: rc {rc}, {wall:.0f} s (output in {out / name}.log)"]
+    if rc != 0:
+        lines += ["   " + line for line in (out / f"{name}.log").read_text().splitlines()[-8:]]
     for p in curve:
-        print("   {env_steps:>10}  return {r:8.1f}  length {l:5.0f}  distance {d:5.2f} m".format(
-            env_steps=p["env_steps"], r=p.get("eval_return", float("nan")), l=p.get("eval_length", float("nan")),
-            d=p.get("eval_forward_distance", float("nan"))), flush=True)
+        lines.append("   {env_steps:>10} {w:6.0f} s  return {r:8.1f}  length {l:5.0f}  distance {d:5.2f} m  "
+                     "y {y:5.2f} m  COM band {b:5.3f} m".format(
+                         env_steps=p["env_steps"], w=p.get("wall_time", float("nan")), r=p.get("eval_return", float("nan")),
+                         l=p.get("eval_length", float("nan")), d=p.get("eval_forward_distance", float("nan")),
+                         y=p.get("eval_y_deviation", float("nan")), b=p.get("eval_com_band", float("nan"))))
+    print("\n".join(lines), flush=True)
     return result
 
 
@@ -80,15 +96,23 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--run", nargs=2, action="append", metavar=("NAME", "ARGS"), required=True,
                    help="a run name and its train.py arguments as one string")
     p.add_argument("--timeout", type=float, default=3600.0, help="seconds per run before it is killed")
+    p.add_argument("--parallel", type=int, default=1, help="runs at once (see above); default 1")
     args = p.parse_args(argv)
+    if args.parallel < 1:
+        p.error(f"--parallel must be >= 1, got {args.parallel}")
     names = [name for name, _ in args.run]
     if len(set(names)) != len(names):
         p.error(f"--run names must be distinct, got {names}")
     args.out.mkdir(parents=True, exist_ok=True)
     results = []
-    for name, run_args in args.run:
-        results.append(run_one(name, shlex.split(run_args), args.out, args.timeout))
+
+    def finish(future):
+        results.append(future.result())
         (args.out / "sweep.json").write_text(json.dumps(results, indent=1))
+
+    with ThreadPoolExecutor(args.parallel) as pool:
+        for name, run_args in args.run:
+            pool.submit(run_one, name, shlex.split(run_args), args.out, args.timeout, args.parallel).add_done_callback(finish)
     return 0 if all(r["rc"] == 0 for r in results) else 1
 
 

@@ -246,8 +246,11 @@ class LaikagoBullet:
         lin_acc = (vel - vel0) / self.dt
         obs = self.observation(lin_acc)
         rpy = robot.quat_to_rpy(quat, np)
-        progress = float(self.direction @ (pos[:2] - pos0[:2]))
-        terms = {k: float(v) for k, v in robot.reward_terms(progress, rpy[0], rpy[1], energy, self.reward_cfg, self.dt).items()}
+        step = pos[:2] - pos0[:2]
+        progress = float(self.direction @ step)
+        lateral = float(self.direction[0] * step[1] - self.direction[1] * step[0])
+        terms = {k: float(v) for k, v in robot.reward_terms(progress, lateral, rpy[0], rpy[1], energy, self.reward_cfg,
+                                                            self.dt).items()}
         fell = bool(robot.has_fallen(pos[2], rpy[0], rpy[1], self.termination))
         if not finite:
             terms = dict.fromkeys(terms, 0.0)

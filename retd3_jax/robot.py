@@ -142,17 +142,20 @@ def orientation_reward(roll, pitch, xp=np):
     return 1.0 - xp.tan(0.16 * (roll**2 + pitch**2))
 
 
-def reward_terms(progress, roll, pitch, energy, reward, dt, xp=np):
+def reward_terms(progress, lateral, roll, pitch, energy, reward, dt, xp=np):
     """The paper's three weighted terms of one control step, in both simulators.
 
-    progress: metres moved along the desired direction in the step; energy: joules spent in it;
-    reward: the env config's `reward` group. With `velocity_cap` > 0 (m/s; 0 keeps the paper's
-    unbounded r_v) progress beyond cap * dt earns nothing more.
+    progress / lateral: metres moved along / across the desired direction in the step; energy:
+    joules spent in it; reward: the env config's `reward` group. Two opt-in deviations shape r_v
+    (docs/model.md has the measurements behind them): with `velocity_cap` > 0 (m/s) progress beyond
+    cap * dt earns nothing more, and `drift_penalty` > 0 subtracts that many metres of progress per
+    metre moved sideways (the paper's r_v counts only progress, so drifting off the line was free).
     """
     if reward["velocity_cap"] > 0:
         progress = xp.minimum(progress, reward["velocity_cap"] * dt)
+    velocity = progress - reward["drift_penalty"] * xp.abs(lateral)
     return {
-        "reward_velocity": reward["velocity_weight"] * reward["velocity_scale"] * progress,
+        "reward_velocity": reward["velocity_weight"] * reward["velocity_scale"] * velocity,
         "reward_orientation": reward["orientation_weight"] * reward["orientation_scale"] * orientation_reward(roll, pitch, xp),
         "reward_energy": -reward["energy_weight"] * reward["energy_scale"] * energy,
     }

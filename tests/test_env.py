@@ -79,6 +79,8 @@ def test_make_and_config_overrides():
         envs.make("LaikagoWalk", n_substeps=0)
     with pytest.raises(ValueError, match="pole"):
         envs.make("LaikagoWalk", termination={"max_tilt": 2.0})
+    with pytest.raises(ValueError, match="reward.drift_penalty"):
+        envs.make("LaikagoWalk", reward={"drift_penalty": -1.0})
     with pytest.raises(ValueError, match="unknown environment"):
         envs.make("LaikagoRun")
 
@@ -228,16 +230,21 @@ def test_reward_terms_and_fall_rule_shared_by_both_simulators():
 
     cfg = default_config()
     r = cfg.reward
-    fast = robot.reward_terms(0.05, 0.1, -0.2, 3.0, r, 0.02)  # 2.5 m/s, 3 J
+    fast = robot.reward_terms(0.05, 0.03, 0.1, -0.2, 3.0, r, 0.02)  # 2.5 m/s, 3 J
     assert fast["reward_velocity"] == pytest.approx(0.3 * 500 * 0.05)
     assert fast["reward_orientation"] == pytest.approx(0.5 * (1 - np.tan(0.16 * 0.05)))
     assert fast["reward_energy"] == pytest.approx(-0.2 * 0.1 * 3.0)
     capped = default_config()
     capped.reward.velocity_cap = 1.0  # m/s: progress beyond 0.02 m per 0.02 s step earns nothing more
-    assert robot.reward_terms(0.05, 0.1, -0.2, 3.0, capped.reward, 0.02)["reward_velocity"] == pytest.approx(0.3 * 500 * 0.02)
-    assert robot.reward_terms(0.01, 0.1, -0.2, 3.0, capped.reward, 0.02)["reward_velocity"] == pytest.approx(0.3 * 500 * 0.01)
-    as_jax = robot.reward_terms(jnp.float32(0.05), 0.1, -0.2, 3.0, capped.reward, 0.02, jnp)
+    assert robot.reward_terms(0.05, 0.0, 0.1, -0.2, 3.0, capped.reward, 0.02)["reward_velocity"] == pytest.approx(0.3 * 500 * 0.02)
+    assert robot.reward_terms(0.01, 0.0, 0.1, -0.2, 3.0, capped.reward, 0.02)["reward_velocity"] == pytest.approx(0.3 * 500 * 0.01)
+    as_jax = robot.reward_terms(jnp.float32(0.05), jnp.float32(0.0), 0.1, -0.2, 3.0, capped.reward, 0.02, jnp)
     assert float(as_jax["reward_velocity"]) == pytest.approx(3.0, rel=1e-6)
+    # Drift costs progress in either sideways direction; the paper's default (0) ignores it, as above.
+    capped.reward.drift_penalty = 2.0
+    for lateral in (0.004, -0.004):
+        drifting = robot.reward_terms(0.01, lateral, 0.1, -0.2, 3.0, capped.reward, 0.02)
+        assert drifting["reward_velocity"] == pytest.approx(0.3 * 500 * (0.01 - 2.0 * 0.004))
     t = cfg.termination
     assert not robot.has_fallen(0.45, 0.1, 0.1, t)
     assert robot.has_fallen(0.2, 0.0, 0.0, t) and robot.has_fallen(0.45, 0.0, -0.9, t) and robot.has_fallen(0.45, 0.9, 0.0, t)

@@ -166,6 +166,14 @@ def test_learning_sweep_tabulates_the_runs_evaluations(finished_run, tmp_path):
     assert rc == 1
     result = json.loads((tmp_path / "sweep.json").read_text())
     assert result[0]["name"] == "bad" and result[0]["rc"] == 2 and result[0]["curve"] == []
+    # Side by side: every run is recorded, each with its own log naming its error.
+    rc = learning_sweep.main(["--out", str(tmp_path / "p"), "--parallel", "2",
+                              "--run", "envs", "--num-envs 0", "--run", "algo", "--algo nope"])
+    assert rc == 1
+    result = json.loads((tmp_path / "p" / "sweep.json").read_text())
+    assert sorted(r["name"] for r in result) == ["algo", "envs"] and all(r["rc"] == 2 for r in result)
+    assert "--num-envs" in (tmp_path / "p" / "envs.log").read_text()
+    assert "--algo" in (tmp_path / "p" / "algo.log").read_text()
 
 
 def test_an_existing_run_is_not_overwritten(finished_run, capsys):

@@ -51,6 +51,7 @@ def default_config() -> config_dict.ConfigDict:
             orientation_scale=1.0,
             energy_scale=0.1,
             velocity_cap=0.0,  # m/s; 0: the paper's unbounded r_v (see robot.reward_terms)
+            drift_penalty=0.0,  # progress lost per metre moved sideways; 0: the paper's r_v
             direction=(1.0, 0.0),
         ),
         termination=config_dict.create(min_base_height=0.25, max_tilt=0.8),
@@ -80,6 +81,9 @@ def _validate(config: config_dict.ConfigDict) -> None:
     for name, value in positive.items():
         if not value > 0:
             raise ValueError(f"LaikagoWalk config '{name}' must be positive, got {value}")
+    for name in ("velocity_cap", "drift_penalty"):
+        if not config.reward[name] >= 0:
+            raise ValueError(f"LaikagoWalk config 'reward.{name}' must be >= 0, got {config.reward[name]}")
     if config.action_scale < 0 or config.init_joint_noise < 0:
         raise ValueError("LaikagoWalk 'action_scale' and 'init_joint_noise' must be >= 0")
     # tan(0.16 * (roll^2 + pitch^2)) has its pole at roll^2 + pitch^2 = pi / 0.32 = 9.8; a fall must
@@ -173,8 +177,10 @@ class LaikagoWalk(Env):
         lin_acc = (data.qvel[:3] - before.qvel[:3]) / self.dt
         obs = self._observation(data, lin_acc)
         rpy = robot.quat_to_rpy(data.qpos[3:7], jnp)
-        progress = jnp.dot(self._direction, data.qpos[:2] - before.qpos[:2])
-        terms = robot.reward_terms(progress, rpy[0], rpy[1], energy, cfg.reward, self.dt, jnp)
+        step = data.qpos[:2] - before.qpos[:2]
+        progress = jnp.dot(self._direction, step)
+        lateral = self._direction[0] * step[1] - self._direction[1] * step[0]
+        terms = robot.reward_terms(progress, lateral, rpy[0], rpy[1], energy, cfg.reward, self.dt, jnp)
         reward = jnp.where(finite, sum(terms.values()), 0.0)
         fell = robot.has_fallen(data.qpos[2], rpy[0], rpy[1], cfg.termination)
         done = (fell | ~finite).astype(jnp.float32)
