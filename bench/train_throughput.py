@@ -24,21 +24,6 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parent.parent
 
-# Walking gait (docs/benchmarks.md): survives the whole episode, walks 4 m in the 12 s episode
-# (1.6 times the trajectory generator's own 2.47 m), stays within 0.5 m of the line, COM band <= 5 cm.
-WALKING = {"eval_length": 600, "eval_forward_distance": 4.0, "eval_y_deviation": 0.5, "eval_com_band": 0.05}
-
-
-def is_walking(row: dict, episode_length: int) -> bool:
-    try:
-        return (float(row["eval_length"]) >= episode_length
-                and float(row["eval_forward_distance"]) >= WALKING["eval_forward_distance"]
-                and float(row["eval_y_deviation"]) <= WALKING["eval_y_deviation"]
-                and float(row["eval_com_band"]) <= WALKING["eval_com_band"])
-    except (KeyError, ValueError):
-        return False
-
-
 def single(args) -> dict:
     import jax
     import numpy as np
@@ -65,7 +50,7 @@ def single(args) -> dict:
     seed0 = [r for r in rows if r["seed"] == str(args.seeds[0])]
     sps = [float(r["steps_per_sec"]) for r in seed0[1:]] or [float(seed0[0]["steps_per_sec"])]
     episode_length = args.episode_length or 600
-    walking = [r for r in seed0 if is_walking(r, episode_length)]
+    walking = [r for r in seed0 if runner.is_walking_gait(r, episode_length)]
     stats = jax.devices()[0].memory_stats() or {}
     out = {
         "algo": cfg["algo"], "num_envs": cfg["num_envs"], "batch_size": cfg["batch_size"], "updates_per_step": cfg["updates_per_step"],

@@ -50,12 +50,13 @@ SNAPSHOT_PATTERN = "policy_seed{seed}_{env_steps:010d}.npz"
 # PPO's own hyperparameters (config keys ppo_<name>); lr, gamma and hidden are shared with the others.
 PPO_KEYS = ("unroll_length", "num_minibatches", "update_epochs", "gae_lambda", "clip_eps", "entropy_coef")
 ALGORITHM_NAMES = tuple(sorted(ALGORITHMS)) + ("ppo",)  # off-policy core + PPO
-FIXED_CRITICS = {"td3": 2, "sac": 2, "ddpg": 1, "ppo": 1}  # ppo: its one value network  # algorithms whose critic count is part of their definition
-REPLAY_RATIO = 16
+# Algorithms whose critic count is part of their definition (ppo: its one value network).
+FIXED_CRITICS = {"td3": 2, "sac": 2, "ddpg": 1, "ppo": 1}
+REPLAY_RATIO = 16  # parallel preset: gradient samples per collected transition
 PARALLEL_CRITIC_LR = 3e-4
 PARALLEL_TOTAL_STEPS = 25_000_000
 EVALUATIONS_PER_RUN = 10  # default eval_every = total_steps / 10 (an H100 evaluation takes ~2.5 s)
-CHECKPOINTS_PER_RUN = 10  # default checkpoint_every = total_steps / 10  # parallel preset: gradient samples per collected transition
+CHECKPOINTS_PER_RUN = 10  # default checkpoint_every = total_steps / 10
 
 
 class RunError(RuntimeError):
@@ -354,6 +355,23 @@ class MetricsLog:
 # ------------------------------------------------------------------------------------------------
 
 
+# Walking gait (docs/benchmarks.md): a deterministic evaluation that survives the whole episode, walks
+# 4 m in it (1.6 times the trajectory generator's own 2.47 m in 12 s), stays within 0.5 m of the
+# start line and keeps the centre-of-mass band within 5 cm (the generator's own gait: 0.13 m, 2.3 cm).
+WALKING_GAIT = {"eval_forward_distance": 4.0, "eval_y_deviation": 0.5, "eval_com_band": 0.05}
+
+
+def is_walking_gait(row: dict, episode_length: int) -> bool:
+    """Whether one evaluation (a metrics row or an eval_summary entry) meets WALKING_GAIT."""
+    try:
+        return (float(row["eval_length"]) >= episode_length
+                and float(row["eval_forward_distance"]) >= WALKING_GAIT["eval_forward_distance"]
+                and float(row["eval_y_deviation"]) <= WALKING_GAIT["eval_y_deviation"]
+                and float(row["eval_com_band"]) <= WALKING_GAIT["eval_com_band"])
+    except (KeyError, ValueError):
+        return False
+
+
 def eval_summary(result) -> list[dict[str, float]]:
     """Per seed: mean over episodes of return, survival, COM height band, max |y|, distance."""
     out = []
@@ -538,6 +556,8 @@ def finish(cfg, run_dir: Path, env, ts, evaluate, eval_keys, rows, wall_time: fl
     seeds = list(cfg["seeds"])
     result = evaluate(ts.agent.actor_params, eval_keys)
     per_seed = eval_summary(result)
+    for p in per_seed:
+        p["walking_gait"] = float(is_walking_gait(p, env.config.episode_length))
     r = jax.tree.map(np.asarray, result)
     np.savez_compressed(run_dir / "final_eval.npz", seeds=np.array(seeds), returns=r.returns, lengths=r.lengths,
                         rewards=r.rewards, alive=r.alive, **{f"metric_{k}": v for k, v in r.metrics.items()})
@@ -574,6 +594,9 @@ def format_summary(s: dict[str, Any]) -> str:
         f"COM height band        {pm('eval_com_band', '.3f')} m   (mean height {pm('eval_com_mean', '.3f')} m)",
         f"lateral y deviation    {pm('eval_y_deviation', '.3f')} m",
         f"forward distance       {pm('eval_forward_distance', '.2f')} m",
+        f"walking gait           {round(s['walking_gait'] * len(s['seeds']))} of {len(s['seeds'])} seed(s)   "
+        f"(whole episode, >= {WALKING_GAIT['eval_forward_distance']} m, |y| <= {WALKING_GAIT['eval_y_deviation']} m, "
+        f"COM band <= {WALKING_GAIT['eval_com_band']} m)",
         f"run directory          {s['run_dir']}  (policy.npz, reward_curve.png, metrics.csv)",
     ])
 

@@ -109,6 +109,8 @@ def test_a_run_writes_every_artefact(finished_run):
     assert summary["env_steps"] >= 1024 and len(summary["per_seed"]) == 2
     for key in ("eval_return", "eval_com_band", "eval_y_deviation", "wall_clock_s"):
         assert np.isfinite(summary[key]), key
+    for p in summary["per_seed"]:  # a 100-step toy episode is never a walking gait
+        assert p["walking_gait"] == float(runner.is_walking_gait(p, 100)) == 0.0
     assert (run / "reward_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     traces = np.load(run / "final_eval.npz")
     assert traces["metric_com_height"].shape[:2] == (2, 1)
@@ -149,6 +151,16 @@ def test_every_baseline_trains_end_to_end_through_train_py(algo, columns, tmp_pa
     policy = policy_file.load(run)
     assert policy.spec["algo"] == algo and policy(np.zeros(37)).shape == (12,)
     assert [p.name for p in (run / "checkpoints").iterdir() if p.name.isdigit()]
+
+
+def test_walking_gait_needs_every_threshold():
+    walk = {"eval_length": 600, "eval_forward_distance": 4.5, "eval_y_deviation": 0.3, "eval_com_band": 0.03}
+    assert runner.is_walking_gait(walk, 600)
+    for key, bad in (("eval_length", 599), ("eval_forward_distance", 3.9), ("eval_y_deviation", 0.6),
+                     ("eval_com_band", 0.06)):
+        assert not runner.is_walking_gait({**walk, key: bad}, 600), key
+    assert not runner.is_walking_gait({**walk, "eval_com_band": ""}, 600)  # a row without an evaluation
+    assert not runner.is_walking_gait({"eval_length": 600}, 600)
 
 
 def test_learning_sweep_tabulates_the_runs_evaluations(finished_run, tmp_path):
