@@ -53,7 +53,7 @@ def single(args) -> dict:
     walking = [r for r in seed0 if runner.is_walking_gait(r, episode_length)]
     stats = jax.devices()[0].memory_stats() or {}
     out = {
-        "algo": cfg["algo"], "num_envs": cfg["num_envs"], "batch_size": cfg["batch_size"], "updates_per_step": cfg["updates_per_step"],
+        "algo": cfg["algo"], "n_critics": cfg["n_critics"], "num_envs": cfg["num_envs"], "batch_size": cfg["batch_size"], "updates_per_step": cfg["updates_per_step"],
         "seeds": len(args.seeds), "total_steps": summary["env_steps"],
         "wall_clock_s": float(seed0[-1]["wall_time"]), "process_s": time.time() - start,
         "env_steps_per_s": float(np.median(sps)),
