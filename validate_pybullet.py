@@ -8,10 +8,11 @@ PyBullet runs pybullet's own `laikago_toes_zup.urdf` (retd3_jax/pybullet_sim.py)
 NumPy forward pass; the MJX env `LaikagoWalk` is built from the env config in the policy's spec and
 driven from a host loop with the same NumPy policy. Episode k uses seed S + k: the MJX env draws its
 initial joint noise from PRNGKey(S + k) and the PyBullet episode starts from exactly those joint
-angles, so the two simulators are compared from the same state. The policy's spec must equal this
-task's spec (`policy_file.task_spec` of the default LaikagoWalk config) in every entry that defines
-what an action means; reward weights and scales, termination and init noise are taken from the
-policy's own env config. docs/sim2sim.md has the measured gap.
+angles, so the two simulators are compared from the same state. Both run the env config the policy
+was trained with (action scale, generator, reward, termination, init noise); its spec must equal
+what this code builds from that config (`policy_file.task_spec`) in every entry that defines what an
+action means, so other robot constants or a spec that contradicts its config are refused.
+docs/sim2sim.md has the measured gap.
 
 Exit status: 0 on success, 2 for a missing, unreadable or mismatched policy (or bad arguments), 1 if
 a simulator fails.
@@ -59,16 +60,15 @@ class ValidationError(Exception):
 
 
 # --- policy ---------------------------------------------------------------------------------------
-def expected_spec() -> dict[str, Any]:
-    from retd3_jax.envs.laikago import default_config
-
-    return policy_file.task_spec(default_config())
-
-
 def load_policy(path: str | Path) -> tuple[policy_file.NumpyPolicy, dict[str, Any]]:
-    """The policy and the env config to run it under; refuses a file whose spec is not this task's."""
+    """The policy and the env config to run it under (the one it was trained with).
+
+    Refuses a file whose spec differs from what this code builds from that env config: other robot
+    constants (joint order, conventions, gains, limits), other observation or action sizes, or a spec
+    that contradicts its own env config. Env settings the config holds (action scale, generator,
+    reward) come from the policy, so a policy trained with `--env-config` replays as trained.
+    """
     policy = policy_file.load(path)
-    policy_file.check_spec(policy.spec, expected_spec())
     env_config = policy.spec.get("env_config")
     if not isinstance(env_config, dict):
         raise policy_file.PolicyFileError(f"{path}: the spec has no env_config")
@@ -79,6 +79,7 @@ def load_policy(path: str | Path) -> tuple[policy_file.NumpyPolicy, dict[str, An
         _merge(config, env_config)
     except (KeyError, TypeError) as e:
         raise policy_file.PolicyFileError(f"{path}: the spec's env_config does not fit LaikagoWalk ({e})") from e
+    policy_file.check_spec(policy.spec, policy_file.task_spec(config))
     return policy, config.to_dict()
 
 

@@ -10,10 +10,11 @@ sweep cut off part way keeps every finished run. Printed per run: wall clock, an
 env steps, return, episode length and forward distance (mean over seeds). Used for the learning
 experiments in docs/training.md; runs on the CPU at toy size (tests/test_train_cli.py).
 
-`--parallel K` runs K processes at once, each given 1/K of the accelerator's memory: their
-compilations overlap on the host's cores and small learners share the GPU, so a sweep of learning
-curves fits a short device call. Their wall clocks and steps/s are then shared and not comparable
-with a run alone; time-to-result numbers come from runs without it.
+`--parallel K` runs K processes at once, each given 1/K of the accelerator's memory. Measured on
+the H100 (docs/training.md): four 512-env learners side by side each ran at 27k env steps/s and
+compiled in 86 s, so sharing one GPU does not overlap their small updates; prefer vmapped seeds in
+one process there. It pays on a many-core CPU host. Wall clocks and steps/s of parallel runs are
+shared and not comparable with a run alone.
 """
 
 from __future__ import annotations
@@ -104,16 +105,19 @@ def main(argv: list[str] | None = None) -> int:
     if len(set(names)) != len(names):
         p.error(f"--run names must be distinct, got {names}")
     args.out.mkdir(parents=True, exist_ok=True)
-    results = []
+    # Earlier sweeps into the same folder keep their records (a rerun of a name replaces its own).
+    sweep_json = args.out / "sweep.json"
+    earlier = json.loads(sweep_json.read_text()) if sweep_json.is_file() else []
+    results = [r for r in earlier if r.get("name") not in names]
 
     def finish(future):
         results.append(future.result())
-        (args.out / "sweep.json").write_text(json.dumps(results, indent=1))
+        sweep_json.write_text(json.dumps(results, indent=1))
 
     with ThreadPoolExecutor(args.parallel) as pool:
         for name, run_args in args.run:
             pool.submit(run_one, name, shlex.split(run_args), args.out, args.timeout, args.parallel).add_done_callback(finish)
-    return 0 if all(r["rc"] == 0 for r in results) else 1
+    return 0 if all(r["rc"] == 0 for r in results if r["name"] in names) else 1
 
 
 if __name__ == "__main__":

@@ -65,8 +65,8 @@ def _episode_return(trace, env_index=0):
 
 
 def test_make_and_config_overrides():
-    env = envs.make("LaikagoWalk", action_scale=0.1, reward={"velocity_scale": 2.0}, generator={"frequency": 1.5})
-    assert env.config.action_scale == 0.1 and env.config.reward.velocity_scale == 2.0
+    env = envs.make("LaikagoWalk", action_scale=0.2, reward={"velocity_scale": 2.0}, generator={"frequency": 1.5})
+    assert env.config.action_scale == 0.2 and env.config.reward.velocity_scale == 2.0
     assert env.config.reward.energy_weight == 0.2 and env.config.generator.frequency == 1.5
     assert envs.default_config().reward.velocity_scale != 2.0  # the default is not mutated
     assert (env.observation_size, env.action_size) == (37, 12)

@@ -178,9 +178,18 @@ def _save_with(path: Path, **changes) -> Path:
 
 
 def test_spec_mismatches_are_refused(tmp_path):
-    other_gen = _save_with(tmp_path / "gen" / "policy.npz", config={"generator": {"frequency": 1.5}})
+    # A spec that contradicts its own env config (here: the generator) is refused ...
+    other_gen = _save_with(tmp_path / "gen" / "policy.npz", spec={"generator": {**policy_file.task_spec(
+        default_config())["generator"], "frequency": 1.5}})
     with pytest.raises(policy_file.PolicyFileError, match=r"generator: policy has .*'frequency': 1.5"):
         vp.load_policy(other_gen)
+    # ... while a policy trained with other env settings replays under them.
+    trained = _save_with(tmp_path / "scale25" / "policy.npz", config={"action_scale": 0.25, "generator": {"frequency": 1.5}})
+    _, env_config = vp.load_policy(trained)
+    assert env_config["action_scale"] == 0.25 and env_config["generator"]["frequency"] == 1.5
+    other_gain = _save_with(tmp_path / "gain" / "policy.npz", spec={"kp": robot.KP * 2})
+    with pytest.raises(policy_file.PolicyFileError, match="kp: policy has"):
+        vp.load_policy(other_gain)
     other_obs = _save_with(tmp_path / "obs" / "policy.npz", spec={"obs_size": 36})
     with pytest.raises(policy_file.PolicyFileError, match="obs_size: policy has 36, simulator has 37"):
         vp.load_policy(other_obs)
@@ -204,7 +213,7 @@ def test_corrupt_and_mismatched_files_are_clear_errors(tmp_path, capsys):
     corrupt.write_bytes(b"this is not a zip archive" * 10)
     truncated = tmp_path / "truncated.npz"
     truncated.write_bytes(_save_with(tmp_path / "ok" / "policy.npz").read_bytes()[:300])
-    other_gen = _save_with(tmp_path / "gen" / "policy.npz", config={"generator": {"frequency": 1.5}})
+    other_gen = _save_with(tmp_path / "gen" / "policy.npz", spec={"generator": {"frequency": 1.5}})
     for path, message in ((corrupt, "not a readable policy file"), (truncated, "not a readable policy file"),
                           (other_gen.parent, "generator: policy has")):
         assert vp.main(["--policy", str(path), "--no-mjx"]) == 2

@@ -38,7 +38,9 @@ def default_config() -> config_dict.ConfigDict:
         sim_dt=robot.SIM_DT,
         n_substeps=robot.SUBSTEPS,
         episode_length=robot.EPISODE_STEPS,
-        action_scale=0.25,  # rad of residual per unit of action
+        # rad of residual per unit of action. 0.1 (about the generator's 0.08 rad swing) keeps the
+        # policy near the motion prior; 0.25 learned slower and into bounds (docs/training.md).
+        action_scale=0.1,
         init_joint_noise=0.05,  # rad, uniform, on each joint at reset
         generator=config_dict.create(frequency=2.0, swing_amplitude=0.08, knee_lift=0.3),
         reward=config_dict.create(
