@@ -5,7 +5,8 @@
 
 Each `--run NAME ARGS` is one `train.py` process (own compile, own run directory DIR/NAME) with
 `--no-progress` and a large `--checkpoint-every` added unless ARGS sets them. After each run all but
-its KEEP files are deleted (checkpoints, TensorBoard, per-seed policies) and DIR/sweep.json is rewritten, so a
+its KEEP files are deleted (checkpoints, TensorBoard, per-seed policies; `--snapshots` policies are
+kept when the run asks for them) and DIR/sweep.json is rewritten, so a
 sweep cut off part way keeps every finished run. Printed per run: wall clock, and per evaluation
 env steps, return, episode length and forward distance (mean over seeds). Used for the learning
 experiments in docs/training.md; runs on the CPU at toy size (tests/test_train_cli.py).
@@ -52,6 +53,11 @@ def eval_curve(metrics_csv: Path) -> list[dict]:
             for step, cols in sorted(by_step.items())]
 
 
+def kept(file_name: str, args: list[str]) -> bool:
+    """Whether a run directory's entry survives the clean-up after the run."""
+    return file_name in KEEP or (file_name == "snapshots" and "--snapshots" in args)
+
+
 def run_one(name: str, args: list[str], out: Path, timeout: float, parallel: int = 1) -> dict:
     if "--checkpoint-every" not in args:
         args = args + ["--checkpoint-every", "1e9"]
@@ -71,7 +77,7 @@ def run_one(name: str, args: list[str], out: Path, timeout: float, parallel: int
     wall = time.time() - start
     run_dir = out / name
     for path in run_dir.iterdir() if run_dir.is_dir() else ():
-        if path.name not in KEEP:  # few small files: the device tool returns a limited number
+        if not kept(path.name, args):  # few small files: the device tool returns a limited number
             shutil.rmtree(path) if path.is_dir() else path.unlink()
     curve = eval_curve(run_dir / "metrics.csv") if (run_dir / "metrics.csv").is_file() else []
     summary = {}
@@ -117,6 +123,10 @@ def main(argv: list[str] | None = None) -> int:
     with ThreadPoolExecutor(args.parallel) as pool:
         for name, run_args in args.run:
             pool.submit(run_one, name, shlex.split(run_args), args.out, args.timeout, args.parallel).add_done_callback(finish)
+    missing = set(names) - {r["name"] for r in results}
+    if missing:  # run_one itself failed (its traceback was printed by the pool)
+        print(f"no result for {sorted(missing)}", file=sys.stderr)
+        return 1
     return 0 if all(r["rc"] == 0 for r in results if r["name"] in names) else 1
 
 

@@ -186,6 +186,8 @@ def test_learning_sweep_tabulates_the_runs_evaluations(finished_run, tmp_path):
     assert sorted(r["name"] for r in result) == ["algo", "envs"] and all(r["rc"] == 2 for r in result)
     assert "--num-envs" in (tmp_path / "p" / "envs.log").read_text()
     assert "--algo" in (tmp_path / "p" / "algo.log").read_text()
+    assert learning_sweep.kept("policy.npz", []) and not learning_sweep.kept("checkpoints", ["--snapshots"])
+    assert learning_sweep.kept("snapshots", ["--snapshots"]) and not learning_sweep.kept("snapshots", [])
     # A later sweep into the same folder adds its runs to the record instead of replacing it.
     assert learning_sweep.main(["--out", str(tmp_path / "p"), "--run", "envs", "--num-envs -1"]) == 1
     result = json.loads((tmp_path / "p" / "sweep.json").read_text())
