@@ -247,22 +247,21 @@ class LaikagoBullet:
         obs = self.observation(lin_acc)
         rpy = robot.quat_to_rpy(quat, np)
         step = pos[:2] - pos0[:2]
-        progress = float(self.direction @ step)
-        lateral = float(self.direction[0] * step[1] - self.direction[1] * step[0])
+        progress, lateral = (float(v) for v in robot.along_across(self.direction, step))
         terms = {k: float(v) for k, v in robot.reward_terms(progress, lateral, rpy[0], rpy[1], energy, self.reward_cfg,
                                                             self.dt).items()}
         fell = bool(robot.has_fallen(pos[2], rpy[0], rpy[1], self.termination))
         if not finite:
             terms = dict.fromkeys(terms, 0.0)
         reward = sum(terms.values())
-        d = self.direction
+        forward_distance, y_deviation = (float(v) for v in robot.along_across(self.direction, pos[:2]))
         metrics = {
             **terms,
             "forward_velocity": progress / self.dt,
             "energy": energy,
             "com_height": self.com_height(),
-            "y_deviation": float(d[0] * pos[1] - d[1] * pos[0]),
-            "forward_distance": float(d @ pos[:2]),
+            "y_deviation": y_deviation,
+            "forward_distance": forward_distance,
             "fell": float(fell),
             "nonfinite": float(not finite),
         }

@@ -142,6 +142,15 @@ def orientation_reward(roll, pitch, xp=np):
     return 1.0 - xp.tan(0.16 * (roll**2 + pitch**2))
 
 
+def along_across(direction, xy, xp=np):
+    """(along, across) components of a planar vector in the frame of the unit `direction`.
+
+    The one definition of progress / sideways drift (per step) and forward distance / y deviation
+    (of a position) in both simulators; across is positive to the left of the direction.
+    """
+    return xp.dot(direction, xy), direction[0] * xy[1] - direction[1] * xy[0]
+
+
 def reward_terms(progress, lateral, roll, pitch, energy, reward, dt, xp=np):
     """The paper's three weighted terms of one control step, in both simulators.
 

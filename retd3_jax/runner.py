@@ -118,6 +118,9 @@ def resolve_config(overrides: dict[str, Any]) -> dict[str, Any]:
     if cfg["steps_per_chunk"] is None:
         report = min(cfg["eval_every"], cfg["checkpoint_every"], max(cfg["total_steps"] // 20, n))
         cfg["steps_per_chunk"] = max(1, report // n)
+    # The whole env config, not just the overrides: a later change of an env default must not
+    # change a run that is resumed or replayed.
+    cfg["env"] = envs.resolved_config(**cfg["env"])
     validate(cfg)
     return cfg
 
@@ -208,6 +211,16 @@ def train_config(cfg: dict[str, Any]) -> TrainConfig:
                        updates_per_step=cfg["updates_per_step"], steps_per_chunk=cfg["steps_per_chunk"])
 
 
+def _leaf_differences(saved: dict[str, Any], asked: dict[str, Any], prefix: str = "") -> list[str]:
+    out = []
+    for key, value in saved.items():
+        if isinstance(value, dict):
+            out += _leaf_differences(value, asked[key], f"{prefix}{key}.")
+        elif asked[key] != value:
+            out.append(f"{prefix}{key} = {value!r}, asked for {asked[key]!r}")
+    return out
+
+
 def load_run_config(run_dir: Path, overrides: dict[str, Any]) -> dict[str, Any]:
     """The saved config of a run to resume, with the few changes a resume may make."""
     path = run_dir / CONFIG_FILE
@@ -217,11 +230,17 @@ def load_run_config(run_dir: Path, overrides: dict[str, Any]) -> dict[str, Any]:
         saved = json.loads(path.read_text())
     except json.JSONDecodeError as e:
         raise RunError(f"--resume {run_dir}: {CONFIG_FILE} is corrupt ({e})") from e
+    # Runs saved before the env config was stored whole hold only its overrides.
+    saved["env"] = envs.resolved_config(**saved.get("env", {}))
+    if overrides.get("env") is not None:  # a conflict only if it would change the saved env
+        overrides = {**overrides, "env": envs.resolved_config(saved["env"], **overrides["env"])}
     conflicts = [
         f"--{k.replace('_', '-')}: run has {saved.get(k)!r}, asked for {v!r}"
         for k, v in overrides.items()
-        if v is not None and k not in RESUMABLE_CHANGES and saved.get(k) != v
+        if v is not None and k not in RESUMABLE_CHANGES and k != "env" and saved.get(k) != v
     ]
+    if overrides.get("env") is not None:
+        conflicts += [f"--env-config: run has {d}" for d in _leaf_differences(saved["env"], overrides["env"])]
     if conflicts:
         raise RunError(f"--resume {run_dir}: incompatible with the saved run:\n  " + "\n  ".join(conflicts))
     saved.update({k: v for k, v in overrides.items() if k in RESUMABLE_CHANGES and v is not None})

@@ -248,3 +248,11 @@ def test_reward_terms_and_fall_rule_shared_by_both_simulators():
     t = cfg.termination
     assert not robot.has_fallen(0.45, 0.1, 0.1, t)
     assert robot.has_fallen(0.2, 0.0, 0.0, t) and robot.has_fallen(0.45, 0.0, -0.9, t) and robot.has_fallen(0.45, 0.9, 0.0, t)
+
+
+def test_along_across_is_the_frame_of_the_desired_direction():
+    north = np.array([0.0, 1.0])
+    assert robot.along_across(north, np.array([1.0, 2.0])) == pytest.approx((2.0, -1.0))  # east is to the right
+    diagonal = np.array([1.0, 1.0]) / np.sqrt(2.0)
+    along, across = robot.along_across(jnp.asarray(diagonal), jnp.array([0.0, 1.0]), jnp)
+    assert float(along) == pytest.approx(np.sqrt(0.5), rel=1e-6) and float(across) == pytest.approx(np.sqrt(0.5), rel=1e-6)

@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 from PIL import Image, ImageSequence
 
-from retd3_jax import experiments, figures, render, runner
+from retd3_jax import envs, experiments, figures, render, runner
 
 # Toy size: 4 envs, 16x16 networks, 40-step episodes, 320 env steps, an evaluation every 80.
 TOY = [
@@ -103,7 +103,7 @@ def test_compare_trains_one_directory_per_algorithm_with_the_flags(exp):
         assert (cfg["algo"], cfg["n_critics"]) == (algo, n)
         # The pass-through flags reached the runner.
         assert cfg["seeds"] == [0, 1] and cfg["num_envs"] == 4 and cfg["hidden"] == [16, 16]
-        assert cfg["env"] == {"episode_length": EPISODE} and cfg["total_steps"] == 320 and cfg["batch_size"] == 32
+        assert cfg["env"] == envs.resolved_config(episode_length=EPISODE) and cfg["total_steps"] == 320 and cfg["batch_size"] == 32
         assert cfg["snapshots"] is True  # on by default in experiments
         s = _summary(out / name)
         assert s["env_steps"] == 320 and [p["eval_return"] for p in s["per_seed"]]

@@ -199,6 +199,35 @@ def test_an_existing_run_is_not_overwritten(finished_run, capsys):
         runner.run(runner.resolve_config({}), finished_run)
 
 
+def test_a_run_keeps_its_whole_env_config_when_env_defaults_change(tmp_path, monkeypatch):
+    cfg = runner.resolve_config({"env": {"episode_length": 100}})
+    assert cfg["env"] == envs.resolved_config(episode_length=100)
+    assert cfg["env"]["action_scale"] == envs.default_config().action_scale  # stored, not just the override
+    run = tmp_path / "r"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps(cfg))
+    (tmp_path / "old").mkdir()  # a run saved before whole env configs were stored
+    (tmp_path / "old" / "config.json").write_text(json.dumps(dict(cfg, env={"episode_length": 100})))
+
+    from retd3_jax.envs import laikago
+
+    original = laikago.default_config
+
+    def newer_defaults():
+        c = original()
+        c.action_scale = 0.3
+        return c
+
+    monkeypatch.setattr(laikago, "default_config", newer_defaults)
+    resumed = runner.load_run_config(run, {})
+    assert resumed["env"]["action_scale"] == cfg["env"]["action_scale"] != 0.3
+    assert runner.load_run_config(tmp_path / "old", {})["env"]["action_scale"] == 0.3  # it only ever had overrides
+    # The same --env-config again is no conflict; another one is.
+    assert runner.load_run_config(run, {"env": {"episode_length": 100}})["env"] == cfg["env"]
+    with pytest.raises(runner.RunError, match="--env-config"):
+        runner.load_run_config(run, {"env": {"episode_length": 50}})
+
+
 def _checkpoint_steps(run: Path) -> list[int]:
     d = run / "checkpoints"
     return sorted(int(p.name) for p in d.iterdir() if p.name.isdigit()) if d.exists() else []

@@ -18,6 +18,7 @@ pipeline state but keeps `info`, resets everything that matters.
 
 from __future__ import annotations
 
+import json
 from typing import Any
 
 import jax
@@ -70,6 +71,20 @@ def _apply_overrides(config: config_dict.ConfigDict, overrides: dict[str, Any], 
             _apply_overrides(config[key], value, prefix=f"{prefix}{key}.")
         else:
             config[key] = value
+
+
+def resolved_config(base: dict[str, Any] | None = None, **overrides: Any) -> dict[str, Any]:
+    """The whole config that `LaikagoWalk(**base, then **overrides)` runs under, validated, as plain
+    JSON-able data.
+
+    A run directory stores this rather than the overrides, so that a run resumed or replayed after a
+    default changed keeps the env it was trained in.
+    """
+    config = default_config()
+    _apply_overrides(config, base or {})
+    _apply_overrides(config, overrides)
+    _validate(config)
+    return json.loads(config.to_json())
 
 
 def _validate(config: config_dict.ConfigDict) -> None:
@@ -180,20 +195,19 @@ class LaikagoWalk(Env):
         obs = self._observation(data, lin_acc)
         rpy = robot.quat_to_rpy(data.qpos[3:7], jnp)
         step = data.qpos[:2] - before.qpos[:2]
-        progress = jnp.dot(self._direction, step)
-        lateral = self._direction[0] * step[1] - self._direction[1] * step[0]
+        progress, lateral = robot.along_across(self._direction, step, jnp)
         terms = robot.reward_terms(progress, lateral, rpy[0], rpy[1], energy, cfg.reward, self.dt, jnp)
         reward = jnp.where(finite, sum(terms.values()), 0.0)
         fell = robot.has_fallen(data.qpos[2], rpy[0], rpy[1], cfg.termination)
         done = (fell | ~finite).astype(jnp.float32)
-        position = data.qpos[:2]
+        forward_distance, y_deviation = robot.along_across(self._direction, data.qpos[:2], jnp)
         metrics = {
             **{k: jnp.where(finite, v, 0.0) for k, v in terms.items()},
             "forward_velocity": progress / self.dt,
             "energy": energy,
             "com_height": data.subtree_com[self._base_body_id, 2],
-            "y_deviation": self._direction[0] * position[1] - self._direction[1] * position[0],
-            "forward_distance": jnp.dot(self._direction, position),
+            "y_deviation": y_deviation,
+            "forward_distance": forward_distance,
             "fell": fell.astype(jnp.float32),
             "nonfinite": (~finite).astype(jnp.float32),
         }
