@@ -525,39 +525,31 @@ def print_tables(report):
           f"{meta['steps']} steps x {meta['repeats']} repeats; actions {meta['actions']}; "
           f"compile {meta['compile_total_s']:.1f} s total ({meta['compile_workers']} worker(s)"
           f"{', XLA opt level 0' if meta['fast_compile'] else ''})")
-    print("| envs | env ctrl steps/s | raw ctrl steps/s | env/raw | env compile s | raw compile s | peak GiB |")
-    print("|---:|---:|---:|---:|---:|---:|---:|")
-    for r in report["results"]:
-        if "error" in r:
-            print(f"| {r['num_envs']} | error: {r['error'][:80]} | | | | | |")
-            continue
-        peak = r["peak_bytes_in_use"]
-        peak = f"{peak / 2**30:.2f}" if peak is not None else "n/a"
-        print(f"| {r['num_envs']} | {_fmt_rate(r['env']['control_steps_per_s'])} | "
-              f"{_fmt_rate(r['raw']['control_steps_per_s'])} | {r['ratio_env_over_raw']:.3f} | "
-              f"{r['env']['compile_s']:.1f} | {r['raw']['compile_s']:.1f} | {peak} |")
-    if report["variants"]:
-        print()
-        print("| raw variant | envs | integrator | iter/ls | limited joints | ctrl steps/s | vs baseline | finite |")
-        print("|---|---:|---|---:|---:|---:|---:|---|")
-        for v in report["variants"]:
-            if "error" in v:
-                print(f"| error: {v['error'][:100]} |")
-                continue
-            md = v["model"]
-            print(f"| {v['name']} | {v['num_envs']} | {md['integrator']} | {md['iterations']}/{md['ls_iterations']} | "
-                  f"{md['limited_joints']} | {_fmt_rate(v['control_steps_per_s'])} | {v['speedup_vs_baseline']:.3f} | "
-                  f"{v['state_finite']} |")
-    if report["profile"]:
-        print()
-        print("| env-step ablation | envs | ctrl steps/s | vs raw |")
-        print("|---|---:|---:|---:|")
-        for a in report["profile"]:
-            if "error" in a:
-                print(f"| error: {a['error'][:100]} |")
-                continue
-            print(f"| {a['name']} | {a['num_envs']} | {_fmt_rate(a['control_steps_per_s'])} | {a['ratio_vs_raw']:.3f} |")
+    _print_table(["envs", "env ctrl steps/s", "raw ctrl steps/s", "env/raw", "env compile s", "raw compile s", "peak GiB"],
+                 report["results"], lambda r: [
+                     r["num_envs"], _fmt_rate(r["env"]["control_steps_per_s"]), _fmt_rate(r["raw"]["control_steps_per_s"]),
+                     f"{r['ratio_env_over_raw']:.3f}", f"{r['env']['compile_s']:.1f}", f"{r['raw']['compile_s']:.1f}",
+                     "n/a" if r["peak_bytes_in_use"] is None else f"{r['peak_bytes_in_use'] / 2**30:.2f}"])
+    _print_table(["raw variant", "envs", "integrator", "iter/ls", "limited joints", "ctrl steps/s", "vs baseline", "finite"],
+                 report["variants"], lambda v: [
+                     v["name"], v["num_envs"], v["model"]["integrator"],
+                     f"{v['model']['iterations']}/{v['model']['ls_iterations']}", v["model"]["limited_joints"],
+                     _fmt_rate(v["control_steps_per_s"]), f"{v['speedup_vs_baseline']:.3f}", v["state_finite"]])
+    _print_table(["env-step ablation", "envs", "ctrl steps/s", "vs raw"], report["profile"], lambda a: [
+        a["name"], a["num_envs"], _fmt_rate(a["control_steps_per_s"]), f"{a['ratio_vs_raw']:.3f}"])
 
+
+def _print_table(columns: list[str], entries: list[dict], cells) -> None:
+    """A Markdown table, first column left-aligned and the rest right-aligned, one row per entry; an
+    entry holding an "error" prints it instead of its cells. Nothing for no entries."""
+    if not entries:
+        return
+    print()
+    print("| " + " | ".join(columns) + " |")
+    print("|---|" + "---:|" * (len(columns) - 1))
+    for e in entries:
+        row = [f"error: {e['error'][:100]}"] if "error" in e else [str(c) for c in cells(e)]
+        print("| " + " | ".join(row) + " |")
 
 if __name__ == "__main__":
     main()

@@ -5,7 +5,7 @@ The jitted work lives in `retd3_jax.training`; this module is the host loop arou
 logs, evaluates, checkpoints and exports between compiled chunks.
 
 Run directory:
-  config.json        the resolved config (what --resume continues)
+  config.json        the resolved config, the env's whole config included (what --resume continues)
   metrics.csv        one row per (report, seed): training and evaluation metrics
   tb/                the same metrics for TensorBoard
   checkpoints/       orbax checkpoints of the full training state (replay buffer if --save-buffer)

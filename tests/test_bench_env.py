@@ -112,3 +112,11 @@ def test_cpu_mjx_batch_probe_toy():
 
     (seconds,) = cpu_mjx_batch_probe.main(["--num-envs", "8", "--timeout", "300"]).values()
     assert _positive(seconds)
+
+
+def test_env_throughput_tables_print_errors_in_place_and_skip_empty_sections(capsys):
+    bench = _load_bench()
+    bench._print_table(["envs", "rate"], [], lambda e: [e["n"], e["rate"]])
+    assert capsys.readouterr().out == ""
+    bench._print_table(["envs", "rate"], [{"n": 8, "rate": 1.5}, {"error": "out of memory"}], lambda e: [e["n"], e["rate"]])
+    assert capsys.readouterr().out.splitlines() == ["", "| envs | rate |", "|---|---:|", "| 8 | 1.5 |", "| error: out of memory |"]
