@@ -50,12 +50,14 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--json", default=None, help="write the table as JSON here")
     args = parser.parse_args()
-    literal = {"velocity_scale": 1.0, "orientation_scale": 1.0, "energy_scale": 1.0}
+    # The unit scales are the question here, so both rows take the paper's r_v (no cap, no drift term).
+    papers_rv = {"velocity_cap": 0.0, "drift_penalty": 0.0}
+    literal = {"velocity_scale": 1.0, "orientation_scale": 1.0, "energy_scale": 1.0, **papers_rv}
     off = {"swing_amplitude": 0.0, "knee_lift": 0.0}
     results = {}
-    for units, reward in (("literal SI", literal), ("scaled (default)", {})):
+    for units, reward in (("literal SI", literal), ("scaled (default)", papers_rv)):
         for name, gen, action in (("gait", {}, 0.0), ("stand", off, 0.0), ("fall", {}, -1.0)):
-            env = envs.make("LaikagoWalk", init_joint_noise=0.0, reward=reward, generator=gen)
+            env = envs.make("LaikagoWalk", init_joint_noise=0.0, action_scale=0.25, reward=reward, generator=gen)
             results[f"{units} / {name}"] = episode(env, action)
     header = f"{'units / behaviour':28s} {'steps':>5s} {'0.3*r_v':>9s} {'0.5*r_o':>9s} {'0.2*r_e':>9s} {'return':>9s} {'dist m':>7s} {'E J/step':>8s}"
     print(header)

@@ -18,7 +18,9 @@ HORIZON = 605  # one full episode plus a few steps after the auto-reset
 
 @pytest.fixture(scope="module")
 def env():
-    return envs.make("LaikagoWalk")
+    # The default reward and generator, with a residual range (0.25 rad) large enough that an
+    # all -1 action falls: the default 0.05 rad barely moves the generator's gait.
+    return envs.make("LaikagoWalk", action_scale=0.25)
 
 
 @pytest.fixture(scope="module")
@@ -136,8 +138,10 @@ def test_each_reward_term_against_a_hand_computation(single, env):
         energy += np.sum(np.abs(d.actuator_force * qdot)) * m.opt.timestep
     roll, pitch, _ = robot.quat_to_rpy(d.qpos[3:7])
     r = env.config.reward
+    assert r.velocity_cap > 0 and r.drift_penalty > 0  # the default r_v: capped, drift penalised
+    forward, sideways = d.qpos[:2] - x0
     expected = {
-        "reward_velocity": 0.3 * r.velocity_scale * (d.qpos[0] - x0[0]),
+        "reward_velocity": 0.3 * r.velocity_scale * (min(forward, r.velocity_cap * env.dt) - r.drift_penalty * abs(sideways)),
         "reward_orientation": 0.5 * r.orientation_scale * (1.0 - np.tan(0.16 * (roll**2 + pitch**2))),
         "reward_energy": -0.2 * r.energy_scale * energy,
     }
@@ -229,18 +233,20 @@ def test_reward_terms_and_fall_rule_shared_by_both_simulators():
     from retd3_jax.envs.laikago import default_config
 
     cfg = default_config()
+    cfg.reward.velocity_cap = cfg.reward.drift_penalty = 0.0  # the paper's r_v
     r = cfg.reward
     fast = robot.reward_terms(0.05, 0.03, 0.1, -0.2, 3.0, r, 0.02)  # 2.5 m/s, 3 J
     assert fast["reward_velocity"] == pytest.approx(0.3 * 500 * 0.05)
     assert fast["reward_orientation"] == pytest.approx(0.5 * (1 - np.tan(0.16 * 0.05)))
     assert fast["reward_energy"] == pytest.approx(-0.2 * 0.1 * 3.0)
     capped = default_config()
+    capped.reward.drift_penalty = 0.0
     capped.reward.velocity_cap = 1.0  # m/s: progress beyond 0.02 m per 0.02 s step earns nothing more
     assert robot.reward_terms(0.05, 0.0, 0.1, -0.2, 3.0, capped.reward, 0.02)["reward_velocity"] == pytest.approx(0.3 * 500 * 0.02)
     assert robot.reward_terms(0.01, 0.0, 0.1, -0.2, 3.0, capped.reward, 0.02)["reward_velocity"] == pytest.approx(0.3 * 500 * 0.01)
     as_jax = robot.reward_terms(jnp.float32(0.05), jnp.float32(0.0), 0.1, -0.2, 3.0, capped.reward, 0.02, jnp)
     assert float(as_jax["reward_velocity"]) == pytest.approx(3.0, rel=1e-6)
-    # Drift costs progress in either sideways direction; the paper's default (0) ignores it, as above.
+    # Drift costs progress in either sideways direction; the paper's r_v (drift_penalty 0) ignores it, as above.
     capped.reward.drift_penalty = 2.0
     for lateral in (0.004, -0.004):
         drifting = robot.reward_terms(0.01, lateral, 0.1, -0.2, 3.0, capped.reward, 0.02)

@@ -39,9 +39,10 @@ def default_config() -> config_dict.ConfigDict:
         sim_dt=robot.SIM_DT,
         n_substeps=robot.SUBSTEPS,
         episode_length=robot.EPISODE_STEPS,
-        # rad of residual per unit of action. 0.1 (about the generator's 0.08 rad swing) keeps the
-        # policy near the motion prior; 0.25 learned slower and into bounds (docs/training.md).
-        action_scale=0.1,
+        # rad of residual per unit of action. Near the generator's 0.08 rad swing the policy stays
+        # close to the motion prior: 0.25 learned slower and into bounds, 0.05 walked with the
+        # smallest COM band (docs/training.md, "Residual range and reward shaping").
+        action_scale=0.05,
         init_joint_noise=0.05,  # rad, uniform, on each joint at reset
         generator=config_dict.create(frequency=2.0, swing_amplitude=0.08, knee_lift=0.3),
         reward=config_dict.create(
@@ -53,8 +54,11 @@ def default_config() -> config_dict.ConfigDict:
             velocity_scale=500.0,
             orientation_scale=1.0,
             energy_scale=0.1,
-            velocity_cap=0.0,  # m/s; 0: the paper's unbounded r_v (see robot.reward_terms)
-            drift_penalty=0.0,  # progress lost per metre moved sideways; 0: the paper's r_v
+            # Deviations from the paper's r_v (robot.reward_terms; docs/model.md): its unbounded,
+            # drift-blind progress term learns a 2.4 m/s bound that wanders metres off the line.
+            # Both 0 give the paper's r_v.
+            velocity_cap=0.6,  # m/s; progress beyond cap * dt in a step earns nothing more
+            drift_penalty=1.0,  # progress lost per metre moved sideways
             direction=(1.0, 0.0),
         ),
         termination=config_dict.create(min_base_height=0.25, max_tilt=0.8),
