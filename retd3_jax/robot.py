@@ -155,8 +155,8 @@ def reward_terms(progress, lateral, roll, pitch, energy, reward, dt, xp=np):
     """The paper's three weighted terms of one control step, in both simulators.
 
     progress / lateral: metres moved along / across the desired direction in the step; energy:
-    joules spent in it; reward: the env config's `reward` group. Two opt-in deviations shape r_v
-    (docs/model.md has the measurements behind them): with `velocity_cap` > 0 (m/s) progress beyond
+    joules spent in it; reward: the env config's `reward` group. Two deviations shape r_v, on by
+    default and off at 0 (docs/model.md has the measurements behind them): with `velocity_cap` > 0 (m/s) progress beyond
     cap * dt earns nothing more, and `drift_penalty` > 0 subtracts that many metres of progress per
     metre moved sideways (the paper's r_v counts only progress, so drifting off the line was free).
     """

@@ -7,7 +7,8 @@ contacts, base position, roll/pitch/yaw, base linear acceleration (base frame). 
 walks the generator's own gait.
 
 Reward, in the paper's form: r = w_v * s_v * r_v + w_o * s_o * r_o + w_e * s_e * r_e, with
-r_v the base's forward progress along the desired direction during the step (m), r_o = 1 -
+r_v the base's forward progress along the desired direction during the step (m; by default
+capped at 0.6 m/s and less the metres moved sideways, two deviations from the paper), r_o = 1 -
 tan(0.16 (roll^2 + pitch^2)), r_e = -(motor energy spent in the step, J). The per-term unit
 scales s_* make walking beat standing still; docs/model.md has the measurements.
 
