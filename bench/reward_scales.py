@@ -57,7 +57,8 @@ def main() -> None:
     results = {}
     for units, reward in (("literal SI", literal), ("scaled (default)", papers_rv)):
         for name, gen, action in (("gait", {}, 0.0), ("stand", off, 0.0), ("fall", {}, -1.0)):
-            env = envs.make("LaikagoWalk", init_joint_noise=0.0, action_scale=0.25, reward=reward, generator=gen)
+            env = envs.make("LaikagoWalk", init_joint_noise=0.0, action_scale=0.25, reward=reward,
+                            generator={"frequency": 2.0, **gen})
             results[f"{units} / {name}"] = episode(env, action)
     header = f"{'units / behaviour':28s} {'steps':>5s} {'0.3*r_v':>9s} {'0.5*r_o':>9s} {'0.2*r_e':>9s} {'return':>9s} {'dist m':>7s} {'E J/step':>8s}"
     print(header)

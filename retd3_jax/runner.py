@@ -375,8 +375,9 @@ class MetricsLog:
 
 
 # Walking gait (docs/benchmarks.md): a deterministic evaluation that survives the whole episode, walks
-# 4 m in it (1.6 times the trajectory generator's own 2.47 m in 12 s), stays within 0.5 m of the
-# start line and keeps the centre-of-mass band within 5 cm (the generator's own gait: 0.13 m, 2.3 cm).
+# 4 m in it (1.6 times the 2 Hz trajectory generator's own 2.47 m in 12 s), stays within 0.5 m of the
+# start line and keeps the centre-of-mass band within 5 cm (the 2 Hz generator's own gait: 0.13 m,
+# 2.3 cm; at the 3 Hz default it walks 3.6-3.9 m but 1.0-1.2 m off the line).
 WALKING_GAIT = {"eval_forward_distance": 4.0, "eval_y_deviation": 0.5, "eval_com_band": 0.05}
 
 

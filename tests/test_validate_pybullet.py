@@ -48,9 +48,18 @@ def _load_validator():
 vp = _load_validator()
 
 
+def _measured_config():
+    """The default env with the 2 Hz generator the tolerances above were measured with. At the 3 Hz
+    default the open-loop gait differs more between the simulators (10 episodes: 3.20 m in PyBullet
+    against 3.90 m in MJX; docs/sim2sim.md), while a trained closed-loop policy agrees within 3 %."""
+    config = default_config()
+    config.generator.frequency = 2.0
+    return config
+
+
 @pytest.fixture(scope="module")
 def env_config():
-    return default_config().to_dict()
+    return _measured_config().to_dict()
 
 
 @pytest.fixture(scope="module")
@@ -70,7 +79,7 @@ def bullet(env_config):
 @pytest.fixture(scope="module")
 def zero_policy(tmp_path_factory):
     path = tmp_path_factory.mktemp("zero") / "policy.npz"
-    return policy_file.save(path, zero_actor_params(), policy_file.task_spec(default_config()))
+    return policy_file.save(path, zero_actor_params(), policy_file.task_spec(_measured_config()))
 
 
 def _cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:

@@ -45,7 +45,9 @@ def default_config() -> config_dict.ConfigDict:
         # smallest COM band (docs/training.md, "Residual range and reward shaping").
         action_scale=0.05,
         init_joint_noise=0.05,  # rad, uniform, on each joint at reset
-        generator=config_dict.create(frequency=2.0, swing_amplitude=0.08, knee_lift=0.3),
+        # Hz. At 3 Hz the learned walk gets its speed from cadence rather than longer, bouncier
+        # steps: COM band 3.9 cm against 6.0-6.6 cm at 2 Hz (docs/training.md, "Generator cadence").
+        generator=config_dict.create(frequency=3.0, swing_amplitude=0.08, knee_lift=0.3),
         reward=config_dict.create(
             # The paper's weights.
             velocity_weight=0.3,
