@@ -75,7 +75,7 @@ def run(args) -> dict:
         ppo_train.train(
             environment=env, num_timesteps=args.total_steps, episode_length=args.episode_length,
             num_envs=args.num_envs, num_eval_envs=args.eval_envs, learning_rate=args.lr, discounting=0.99,
-            unroll_length=args.unroll_length, batch_size=args.ppo_batch_size, num_minibatches=args.ppo_minibatches,
+            unroll_length=args.unroll_length, batch_size=ppo_batch_size(args.num_envs, args.ppo_minibatches, args.ppo_batch_size), num_minibatches=args.ppo_minibatches,
             num_updates_per_batch=args.ppo_epochs, normalize_observations=True, num_evals=args.num_evals,
             seed=args.seed, progress_fn=progress, deterministic_eval=True,
             network_factory=functools.partial(ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=hidden,
@@ -94,6 +94,17 @@ def run(args) -> dict:
     }
 
 
+def ppo_batch_size(num_envs: int, minibatches: int, batch_size: int | None = None) -> int:
+    """Brax PPO's `batch_size` (env trajectories per minibatch): by default num_envs / minibatches, so
+    that one epoch sees every env's unroll once, as ours does. Brax asserts
+    batch_size * minibatches % num_envs == 0; refused here with the flags named instead."""
+    batch_size = batch_size or num_envs // minibatches
+    if batch_size < 1 or batch_size * minibatches % num_envs:
+        raise SystemExit(f"brax PPO needs --ppo-batch-size x --ppo-minibatches ({batch_size} x {minibatches}) "
+                         f"to be a multiple of --num-envs {num_envs}")
+    return batch_size
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--algo", choices=["sac", "ppo"], default="sac")
@@ -109,7 +120,8 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--eval-envs", type=int, default=16)
     p.add_argument("--num-evals", type=int, default=5, help="progress reports (Brax evaluates at each)")
     p.add_argument("--unroll-length", type=int, default=32, help="PPO")
-    p.add_argument("--ppo-batch-size", type=int, default=256, help="PPO: Brax's batch_size (envs per minibatch x unroll)")
+    p.add_argument("--ppo-batch-size", type=int, default=None,
+                   help="PPO: Brax's batch_size, env trajectories per minibatch (default num_envs / minibatches, as ours)")
     p.add_argument("--ppo-minibatches", type=int, default=8)
     p.add_argument("--ppo-epochs", type=int, default=4)
     p.add_argument("--seed", type=int, default=0)

@@ -11,6 +11,8 @@ import json
 import math
 from pathlib import Path
 
+import pytest
+
 BENCH = Path(__file__).resolve().parent.parent / "bench" / "env_throughput.py"
 
 
@@ -120,3 +122,14 @@ def test_env_throughput_tables_print_errors_in_place_and_skip_empty_sections(cap
     assert capsys.readouterr().out == ""
     bench._print_table(["envs", "rate"], [{"n": 8, "rate": 1.5}, {"error": "out of memory"}], lambda e: [e["n"], e["rate"]])
     assert capsys.readouterr().out.splitlines() == ["", "| envs | rate |", "|---|---:|", "| 8 | 1.5 |", "| error: out of memory |"]
+
+
+def test_brax_peer_ppo_batch_matches_ours_and_refuses_what_brax_would_assert_on():
+    from bench.brax_peer import ppo_batch_size
+
+    assert ppo_batch_size(4096, 8) == 512  # each env's unroll once per epoch, as our PPO
+    assert ppo_batch_size(4096, 8, 1024) == 1024
+    with pytest.raises(SystemExit, match="--num-envs 4096"):
+        ppo_batch_size(4096, 8, 256)  # 256 x 8 = 2048: the batch that made Brax assert on the H100
+    with pytest.raises(SystemExit, match="--ppo-minibatches"):
+        ppo_batch_size(4, 8)
