@@ -474,10 +474,14 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
     seeds = list(cfg["seeds"])
     init, train_chunk, per_chunk = make_trainer(cfg, wrapped)
     evaluate = jax.jit(jax.vmap(make_evaluate(env, cfg["eval_episodes"], episode_length)))
+    # Where this process's wall clock went (summary.json "seconds"): the 1M-steps-in-30-s goal
+    # (docs/benchmarks.md) is decided by these, not by the training rate.
+    seconds = {"build": time.time() - launch, "init": 0.0, "compile": 0.0, "train": 0.0, "evaluate": 0.0, "checkpoint": 0.0}
 
     checkpoints = Checkpoints(run_dir / "checkpoints", cfg["save_buffer"])
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-    ts = init(keys)
+    init_start = time.time()
+    ts = jax.block_until_ready(init(keys))
     host = {"wall_time": 0.0}
     start_step = None
     if resume:
@@ -485,6 +489,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
             raise RunError(f"--resume {run_dir}: the run has no checkpoint yet; nothing to continue")
         ts, start_step, host = checkpoints.restore(ts, host)
         print(f"resumed {run_dir} at {start_step:,} env steps")
+    seconds["init"] = time.time() - init_start
     log = MetricsLog(run_dir, start_step if resume else None)
 
     env_steps = int(np.asarray(ts.env_steps)[0])
@@ -493,6 +498,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
     next_ckpt = (env_steps // cfg["checkpoint_every"] + 1) * cfg["checkpoint_every"]
     eval_keys = jax.random.split(evaluation_key(seeds), len(seeds))  # one per seed, the same at every evaluation
     latest_eval = float("nan")
+    last_evaluation = None  # (env_steps, result): the final one is reused by `finish`
 
     stop = {"requested": False}
 
@@ -507,7 +513,8 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
         evaluate_compiling = pool.submit(lambda: evaluate.lower(ts.agent.actor_params, eval_keys).compile())
         train_chunk = train_chunk.lower(ts).compile()
         evaluate = evaluate_compiling.result()
-    print(f"compiled the training chunk and the evaluation in {time.time() - compile_start:.1f} s")
+    seconds["compile"] = time.time() - compile_start
+    print(f"compiled the training chunk and the evaluation in {seconds['compile']:.1f} s")
     bar = _progress(cfg["progress"], total, env_steps)
     t0 = launch - host["wall_time"]
     try:
@@ -516,10 +523,14 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
             ts, metrics = train_chunk(ts)
             metrics = jax.tree.map(np.asarray, metrics)
             env_steps = int(metrics["env_steps"][0])
+            seconds["train"] += time.time() - chunk_start
             sps = per_chunk * len(seeds) / (time.time() - chunk_start)
             rows = [dict(_train_row(metrics, s), steps_per_sec=sps, wall_time=time.time() - t0) for s in range(len(seeds))]
             if env_steps >= next_eval or env_steps >= total:
-                ev = eval_summary(evaluate(ts.agent.actor_params, eval_keys))
+                eval_start = time.time()
+                last_evaluation = (env_steps, evaluate(ts.agent.actor_params, eval_keys))
+                ev = eval_summary(last_evaluation[1])
+                seconds["evaluate"] += time.time() - eval_start
                 for r, e in zip(rows, ev):
                     r.update(e)
                 latest_eval = float(np.mean([e["eval_return"] for e in ev]))
@@ -528,7 +539,9 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
                 next_eval += cfg["eval_every"]
             log.add(env_steps, rows, seeds)
             if env_steps >= next_ckpt:
+                ckpt_start = time.time()
                 checkpoints.save(ts, env_steps, {"wall_time": time.time() - t0})
+                seconds["checkpoint"] += time.time() - ckpt_start
                 next_ckpt += cfg["checkpoint_every"]
             returns = [r["episode_return"] for r in rows if np.isfinite(r.get("episode_return", np.nan))]
             bar.update(env_steps, sps, latest_eval, float(np.mean(returns)) if returns else float("nan"))
@@ -540,17 +553,20 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
     # Ctrl-C inside a chunk leaves `ts` donated to the interrupted call: then the last periodic
     # checkpoint is what survives.
     intact = not any(getattr(x, "is_deleted", lambda: False)() for x in jax.tree.leaves(ts))
+    ckpt_start = time.time()
     if intact and checkpoints.latest_step() != env_steps:
         checkpoints.save(ts, env_steps, {"wall_time": time.time() - t0})
     last_checkpoint = checkpoints.latest_step()
     checkpoints.close()
+    seconds["checkpoint"] += time.time() - ckpt_start
     log.close()
     if stop["requested"]:
         saved = f"last checkpoint at {last_checkpoint:,} env steps" if last_checkpoint is not None else "no checkpoint yet"
         print(f"stopped at {env_steps:,} env steps; {saved}. Continue with: python train.py --resume {run_dir}")
         return {"stopped": True, "env_steps": env_steps}
 
-    return finish(cfg, run_dir, env, ts, evaluate, eval_keys, log.rows, time.time() - t0)
+    final = last_evaluation[1] if last_evaluation and last_evaluation[0] == env_steps else None
+    return finish(cfg, run_dir, env, ts, evaluate, eval_keys, log.rows, t0, seconds, final)
 
 
 def export_policies(cfg, env, ts, per_seed_eval, directory: Path, pattern: str) -> list[Path]:
@@ -572,9 +588,14 @@ def evaluation_key(seeds: list[int]) -> jax.Array:
     return jax.random.PRNGKey(10_000 + list(seeds)[0])
 
 
-def finish(cfg, run_dir: Path, env, ts, evaluate, eval_keys, rows, wall_time: float) -> dict[str, Any]:
+def finish(cfg, run_dir: Path, env, ts, evaluate, eval_keys, rows, t0: float, seconds: dict[str, float],
+           result=None) -> dict[str, Any]:
+    """The final evaluation (`result`, if the loop's last one was at the final step: the same
+    params and keys would give the same episodes), policy files, reward curve and summary."""
+    finish_start = time.time()
     seeds = list(cfg["seeds"])
-    result = evaluate(ts.agent.actor_params, eval_keys)
+    if result is None:
+        result = evaluate(ts.agent.actor_params, eval_keys)
     per_seed = eval_summary(result)
     for p in per_seed:
         p["walking_gait"] = float(is_walking_gait(p, env.config.episode_length))
@@ -587,9 +608,12 @@ def finish(cfg, run_dir: Path, env, ts, evaluate, eval_keys, rows, wall_time: fl
 
     reward_curve_png(rows, run_dir / "reward_curve.png", f"{algo_label(cfg['algo'], cfg['n_critics'])}, seeds {seeds}")
     keys = list(per_seed[0])
+    seconds = dict(seconds, finish=time.time() - finish_start)
+    wall_time = time.time() - t0
     summary = {
         "algo": cfg["algo"], "n_critics": cfg["n_critics"], "seeds": seeds,
         "env_steps": int(np.asarray(ts.env_steps)[0]), "wall_clock_s": wall_time,
+        "seconds": {k: round(v, 3) for k, v in seconds.items()},
         **{k: float(np.mean([p[k] for p in per_seed])) for k in keys},
         **{f"{k}_std": float(np.std([p[k] for p in per_seed])) for k in keys},
         "per_seed": per_seed, "run_dir": str(run_dir),
@@ -617,6 +641,8 @@ def format_summary(s: dict[str, Any]) -> str:
         f"walking gait           {round(s['walking_gait'] * len(s['seeds']))} of {len(s['seeds'])} seed(s)   "
         f"(whole episode, >= {WALKING_GAIT['eval_forward_distance']} m, |y| <= {WALKING_GAIT['eval_y_deviation']} m, "
         f"COM band <= {WALKING_GAIT['eval_com_band']} m)",
+        *(["wall clock (process)   " + ", ".join(f"{k} {v:.1f} s" for k, v in s["seconds"].items())]
+          if "seconds" in s else []),
         f"run directory          {s['run_dir']}  (policy.npz, reward_curve.png, metrics.csv)",
     ])
 

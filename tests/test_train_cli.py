@@ -111,6 +111,14 @@ def test_a_run_writes_every_artefact(finished_run):
         assert np.isfinite(summary[key]), key
     for p in summary["per_seed"]:  # a 100-step toy episode is never a walking gait
         assert p["walking_gait"] == float(runner.is_walking_gait(p, 100)) == 0.0
+    # The final evaluation is the loop's last one (same params, same keys), and the summary says
+    # where the process's wall clock went.
+    last = {int(r["seed"]): r for r in rows if r["eval_return"] and int(r["env_steps"]) == summary["env_steps"]}
+    assert [float(last[s]["eval_return"]) for s in (0, 1)] == pytest.approx([p["eval_return"] for p in summary["per_seed"]])
+    seconds = summary["seconds"]
+    assert set(seconds) == {"build", "init", "compile", "train", "evaluate", "checkpoint", "finish"}
+    assert all(v >= 0 for v in seconds.values()) and seconds["compile"] > 0 and seconds["train"] > 0
+    assert sum(seconds.values()) <= summary["wall_clock_s"] + 1e-3
     assert (run / "reward_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     traces = np.load(run / "final_eval.npz")
     assert traces["metric_com_height"].shape[:2] == (2, 1)

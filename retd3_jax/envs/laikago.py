@@ -80,6 +80,15 @@ def _apply_overrides(config: config_dict.ConfigDict, overrides: dict[str, Any], 
             config[key] = value
 
 
+def _built_config(start: config_dict.ConfigDict | None, *changes: dict[str, Any]) -> config_dict.ConfigDict:
+    """`start` (default: `default_config()`) with each of `changes` applied in turn, validated."""
+    config = (start or default_config()).copy_and_resolve_references()
+    for change in changes:
+        _apply_overrides(config, change)
+    _validate(config)
+    return config
+
+
 def resolved_config(base: dict[str, Any] | None = None, **overrides: Any) -> dict[str, Any]:
     """The whole config that `LaikagoWalk(**base, then **overrides)` runs under, validated, as plain
     JSON-able data.
@@ -87,11 +96,7 @@ def resolved_config(base: dict[str, Any] | None = None, **overrides: Any) -> dic
     A run directory stores this rather than the overrides, so that a run resumed or replayed after a
     default changed keeps the env it was trained in.
     """
-    config = default_config()
-    _apply_overrides(config, base or {})
-    _apply_overrides(config, overrides)
-    _validate(config)
-    return json.loads(config.to_json())
+    return json.loads(_built_config(None, base or {}, overrides).to_json())
 
 
 def _validate(config: config_dict.ConfigDict) -> None:
@@ -125,10 +130,7 @@ class LaikagoWalk(Env):
     Brax's EpisodeWrapper: `retd3_jax.envs.wrap_for_training`)."""
 
     def __init__(self, config: config_dict.ConfigDict | None = None, **overrides: Any):
-        self._config = (config or default_config()).copy_and_resolve_references()
-        _apply_overrides(self._config, overrides)
-        _validate(self._config)
-        cfg = self._config
+        self._config = cfg = _built_config(config, overrides)
 
         mj_model = mujoco.MjModel.from_xml_path(str(robot.SCENE_XML))
         mj_model.opt.timestep = cfg.sim_dt
