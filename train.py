@@ -1,7 +1,7 @@
 #!/usr/bin/env python
 """Train a Laikago gait with RE-TD3 on thousands of batched MJX envs.
 
-    python train.py --num-envs 512                       # RE-TD3, N=4, 25M env steps
+    python train.py --num-envs 512                       # RE-TD3, N=4, 5M env steps
     python train.py --preset paper --seeds 0 1 2         # Table 3 literally: one env, batch 256
     python train.py --resume runs/retd3_20261213-120000  # continue a killed run
 
@@ -73,7 +73,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--n-critics", type=int, default=None, help="critics in the ensemble, N >= 2 for retd3 (default 4; td3 and sac: 2, ddpg: 1)")
     p.add_argument("--num-envs", type=positive_int, default=None, help="parallel envs per seed (default 512; paper preset 1)")
     p.add_argument("--total-steps", type=positive_int, default=None,
-                   help="env steps (transitions) per seed, rounded up to whole reports (default 2.5e7; paper preset 1e6)")
+                   help="env steps (transitions) per seed, rounded up to whole reports (default 5e6; paper preset 1e6)")
     p.add_argument("--seeds", type=int, nargs="+", default=None, help="seeds trained side by side in one jit (default 0)")
     p.add_argument("--preset", choices=["parallel", "paper"], default=None,
                    help="parallel (default): batch and updates scaled to --num-envs; paper: Table 3 literally")

@@ -54,7 +54,7 @@ ALGORITHM_NAMES = tuple(sorted(ALGORITHMS)) + ("ppo",)  # off-policy core + PPO
 FIXED_CRITICS = {"td3": 2, "sac": 2, "ddpg": 1, "ppo": 1}
 REPLAY_RATIO = 16  # parallel preset: gradient samples per collected transition
 PARALLEL_CRITIC_LR = 3e-4
-PARALLEL_TOTAL_STEPS = 25_000_000
+PARALLEL_TOTAL_STEPS = 5_000_000
 EVALUATIONS_PER_RUN = 10  # default eval_every = total_steps / 10 (an H100 evaluation takes ~2.5 s)
 CHECKPOINTS_PER_RUN = 10  # default checkpoint_every = total_steps / 10
 
@@ -94,9 +94,9 @@ def resolve_config(overrides: dict[str, Any]) -> dict[str, Any]:
         # Table 3 literally: one env, batch 256, one gradient update per env step, 1M env steps.
         cfg.update(num_envs=1, batch_size=256, updates_per_step=1, total_steps=1_000_000)
     else:
-        # Measured on the H100 (docs/training.md, "Learning on the GPU"): with batches of 4096 the
-        # paper's critic lr 3e-3 learned slower than 3e-4, and 1M env steps (~4k updates) are far
-        # too few; at 4096 envs, 25M env steps (~100k updates) took one run to full-length episodes.
+        # Measured on the H100 (docs/training.md): with batches of 4096 the paper's critic lr 3e-3
+        # learned slower than 3e-4. At the README's 512 envs, three seeds walked from 1.75M env
+        # steps and all three at 5M ("The README command on the H100"); 1M is too few updates.
         cfg.update(critic_lr=PARALLEL_CRITIC_LR, total_steps=PARALLEL_TOTAL_STEPS)
     cfg.update({k: v for k, v in overrides.items() if v is not None})
     algo = cfg["algo"]

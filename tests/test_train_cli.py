@@ -71,8 +71,8 @@ def test_presets_resolve_to_documented_sizes():
     assert runner.resolve_config({"algo": "td3"})["n_critics"] == 2
     # The parallel preset's learning defaults (docs/training.md has the H100 runs behind them).
     default = runner.resolve_config({})
-    assert (default["critic_lr"], default["total_steps"]) == (3e-4, 25_000_000)
-    assert default["eval_every"] == 2_500_000 and default["checkpoint_every"] == 2_500_000
+    assert (default["critic_lr"], default["total_steps"]) == (3e-4, 5_000_000)
+    assert default["eval_every"] == 500_000 and default["checkpoint_every"] == 500_000
     assert paper["eval_every"] == 100_000 and paper["checkpoint_every"] == 100_000
     sac, ddpg = runner.resolve_config({"algo": "sac"}), runner.resolve_config({"algo": "ddpg"})
     assert (sac["n_critics"], sac["policy_delay"], sac["alpha"]) == (2, 1, 0.2)
