@@ -139,6 +139,21 @@ def test_a_directory_of_another_config_is_refused(exp, monkeypatch, capsys):
     assert "--total-steps: directory has 320, experiment asks for 400" in err
 
 
+def test_env_configs_compare_leaf_by_leaf_also_for_runs_that_saved_only_overrides(exp):
+    run_dir = exp["out"] / "td3"
+    cfg = json.loads((run_dir / "config.json").read_text())
+    assert cfg["env"] == envs.resolved_config(episode_length=40)  # stored whole
+    assert experiments.run_state(run_dir, cfg) == "done"
+    older = dict(cfg, env={"episode_length": 40})  # how runs before 2026-12-15 stored it
+    assert experiments._differences(older, cfg) == []
+    other = dict(cfg, env=envs.resolved_config(cfg["env"], reward={"velocity_cap": 0.3}))
+    cap = cfg["env"]["reward"]["velocity_cap"]
+    assert experiments._differences(older, other) == [f"--env-config: directory has reward.velocity_cap = {cap!r}, asked for 0.3"]
+    broken = dict(cfg, env={"no_such_key": 1})
+    (message,) = experiments._differences(broken, cfg)
+    assert message.startswith("--env-config: the directory's env config is no longer valid") and "no_such_key" in message
+
+
 def test_cut_off_runs_resume_or_restart(exp, tmp_path, monkeypatch):
     out = tmp_path / "exp"
     # td3: cut off after its checkpoint (summary.json missing) -> resumed with its own config;
