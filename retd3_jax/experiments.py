@@ -235,7 +235,7 @@ def _differences(saved: dict[str, Any], cfg: dict[str, Any]) -> list[str]:
     except (KeyError, TypeError, ValueError) as e:
         return out + [f"--env-config: the directory's env config is no longer valid ({e})"]
     asked_env = envs.resolved_config(**cfg.get("env", {}))
-    return out + [f"--env-config: directory has {d}" for d in runner._leaf_differences(saved_env, asked_env)]
+    return out + [f"--env-config: directory has {d}" for d in runner.leaf_differences(saved_env, asked_env)]
 
 
 def run_state(run_dir: Path, cfg: dict[str, Any]) -> str:

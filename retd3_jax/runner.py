@@ -20,6 +20,7 @@ Run directory:
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import csv
 import dataclasses
 import json
@@ -211,14 +212,24 @@ def train_config(cfg: dict[str, Any]) -> TrainConfig:
                        updates_per_step=cfg["updates_per_step"], steps_per_chunk=cfg["steps_per_chunk"])
 
 
-def _leaf_differences(saved: dict[str, Any], asked: dict[str, Any], prefix: str = "") -> list[str]:
+def leaf_differences(saved: dict[str, Any], asked: dict[str, Any], prefix: str = "") -> list[str]:
     out = []
     for key, value in saved.items():
         if isinstance(value, dict):
-            out += _leaf_differences(value, asked[key], f"{prefix}{key}.")
+            out += leaf_differences(value, asked[key], f"{prefix}{key}.")
         elif asked[key] != value:
             out.append(f"{prefix}{key} = {value!r}, asked for {asked[key]!r}")
     return out
+
+
+@contextlib.contextmanager
+def _timed(seconds: dict[str, float], phase: str):
+    """Adds the time spent inside the block to seconds[phase]."""
+    start = time.time()
+    try:
+        yield
+    finally:
+        seconds[phase] += time.time() - start
 
 
 def load_run_config(run_dir: Path, overrides: dict[str, Any]) -> dict[str, Any]:
@@ -240,7 +251,7 @@ def load_run_config(run_dir: Path, overrides: dict[str, Any]) -> dict[str, Any]:
         if v is not None and k not in RESUMABLE_CHANGES and k != "env" and saved.get(k) != v
     ]
     if overrides.get("env") is not None:
-        conflicts += [f"--env-config: run has {d}" for d in _leaf_differences(saved["env"], overrides["env"])]
+        conflicts += [f"--env-config: run has {d}" for d in leaf_differences(saved["env"], overrides["env"])]
     if conflicts:
         raise RunError(f"--resume {run_dir}: incompatible with the saved run:\n  " + "\n  ".join(conflicts))
     saved.update({k: v for k, v in overrides.items() if k in RESUMABLE_CHANGES and v is not None})
@@ -480,16 +491,15 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
 
     checkpoints = Checkpoints(run_dir / "checkpoints", cfg["save_buffer"])
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-    init_start = time.time()
-    ts = jax.block_until_ready(init(keys))
     host = {"wall_time": 0.0}
     start_step = None
-    if resume:
-        if checkpoints.latest_step() is None:
-            raise RunError(f"--resume {run_dir}: the run has no checkpoint yet; nothing to continue")
-        ts, start_step, host = checkpoints.restore(ts, host)
-        print(f"resumed {run_dir} at {start_step:,} env steps")
-    seconds["init"] = time.time() - init_start
+    with _timed(seconds, "init"):  # a resume's restore included
+        ts = jax.block_until_ready(init(keys))
+        if resume:
+            if checkpoints.latest_step() is None:
+                raise RunError(f"--resume {run_dir}: the run has no checkpoint yet; nothing to continue")
+            ts, start_step, host = checkpoints.restore(ts, host)
+            print(f"resumed {run_dir} at {start_step:,} env steps")
     log = MetricsLog(run_dir, start_step if resume else None)
 
     env_steps = int(np.asarray(ts.env_steps)[0])
@@ -506,14 +516,12 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
         stop["requested"] = True
 
     old_handler = signal.signal(signal.SIGTERM, request_stop)
-    compile_start = time.time()
     # XLA compiles outside the GIL: building the evaluation beside the chunk saves its whole
     # compile time (on the GPU about as long as the chunk's) from the wall clock.
-    with concurrent.futures.ThreadPoolExecutor(1) as pool:
+    with _timed(seconds, "compile"), concurrent.futures.ThreadPoolExecutor(1) as pool:
         evaluate_compiling = pool.submit(lambda: evaluate.lower(ts.agent.actor_params, eval_keys).compile())
         train_chunk = train_chunk.lower(ts).compile()
         evaluate = evaluate_compiling.result()
-    seconds["compile"] = time.time() - compile_start
     print(f"compiled the training chunk and the evaluation in {seconds['compile']:.1f} s")
     bar = _progress(cfg["progress"], total, env_steps)
     t0 = launch - host["wall_time"]
@@ -523,14 +531,14 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
             ts, metrics = train_chunk(ts)
             metrics = jax.tree.map(np.asarray, metrics)
             env_steps = int(metrics["env_steps"][0])
-            seconds["train"] += time.time() - chunk_start
-            sps = per_chunk * len(seeds) / (time.time() - chunk_start)
+            chunk_s = time.time() - chunk_start
+            seconds["train"] += chunk_s
+            sps = per_chunk * len(seeds) / chunk_s
             rows = [dict(_train_row(metrics, s), steps_per_sec=sps, wall_time=time.time() - t0) for s in range(len(seeds))]
             if env_steps >= next_eval or env_steps >= total:
-                eval_start = time.time()
-                last_evaluation = (env_steps, evaluate(ts.agent.actor_params, eval_keys))
-                ev = eval_summary(last_evaluation[1])
-                seconds["evaluate"] += time.time() - eval_start
+                with _timed(seconds, "evaluate"):
+                    last_evaluation = (env_steps, evaluate(ts.agent.actor_params, eval_keys))
+                    ev = eval_summary(last_evaluation[1])
                 for r, e in zip(rows, ev):
                     r.update(e)
                 latest_eval = float(np.mean([e["eval_return"] for e in ev]))
@@ -539,9 +547,8 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
                 next_eval += cfg["eval_every"]
             log.add(env_steps, rows, seeds)
             if env_steps >= next_ckpt:
-                ckpt_start = time.time()
-                checkpoints.save(ts, env_steps, {"wall_time": time.time() - t0})
-                seconds["checkpoint"] += time.time() - ckpt_start
+                with _timed(seconds, "checkpoint"):
+                    checkpoints.save(ts, env_steps, {"wall_time": time.time() - t0})
                 next_ckpt += cfg["checkpoint_every"]
             returns = [r["episode_return"] for r in rows if np.isfinite(r.get("episode_return", np.nan))]
             bar.update(env_steps, sps, latest_eval, float(np.mean(returns)) if returns else float("nan"))
@@ -553,12 +560,11 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
     # Ctrl-C inside a chunk leaves `ts` donated to the interrupted call: then the last periodic
     # checkpoint is what survives.
     intact = not any(getattr(x, "is_deleted", lambda: False)() for x in jax.tree.leaves(ts))
-    ckpt_start = time.time()
-    if intact and checkpoints.latest_step() != env_steps:
-        checkpoints.save(ts, env_steps, {"wall_time": time.time() - t0})
-    last_checkpoint = checkpoints.latest_step()
-    checkpoints.close()
-    seconds["checkpoint"] += time.time() - ckpt_start
+    with _timed(seconds, "checkpoint"):
+        if intact and checkpoints.latest_step() != env_steps:
+            checkpoints.save(ts, env_steps, {"wall_time": time.time() - t0})
+        last_checkpoint = checkpoints.latest_step()
+        checkpoints.close()
     log.close()
     if stop["requested"]:
         saved = f"last checkpoint at {last_checkpoint:,} env steps" if last_checkpoint is not None else "no checkpoint yet"
