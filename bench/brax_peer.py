@@ -58,7 +58,9 @@ def run(args) -> dict:
 
     def progress(step, metrics):
         reports.append((time.time(), int(step), float(metrics.get("eval/episode_reward", float("nan")))))
-        print(f"  {args.algo} step {int(step):>10,}  eval reward {reports[-1][2]:8.1f}", flush=True)
+        # the wall time too, so a run cut off by a timeout still gives its rate between reports
+        print(f"  {args.algo} step {int(step):>10,}  eval reward {reports[-1][2]:8.1f}  "
+              f"at {reports[-1][0] - start:7.1f} s", flush=True)
 
     hidden = tuple(args.hidden)
     start = time.time()

@@ -4,8 +4,9 @@
 
 Each size runs `train.py`'s own code path (`retd3_jax.runner.run`, default parallel preset, RE-TD3
 N=4) in a fresh subprocess, so compile time and peak device memory are per size. Reported per size:
-compile time of the training chunk, wall clock from launch to the end of training (env build,
-compilation, training, periodic evaluations; the final export not counted), steady-state env
+compile time (init, training chunk and evaluation, side by side), wall clock from launch to the
+end of training (env build, compilation, training, periodic evaluations; the final export not
+counted) and its split into phases (`seconds`, as in summary.json), steady-state env
 steps/s (median over reports after the first), time per 1M env steps, peak device memory, final
 evaluation return and the first env step / wall time at which the evaluation met the walking-gait
 definition in docs/benchmarks.md. Runs on the CPU at toy size (the test does).
@@ -58,6 +59,7 @@ def single(args) -> dict:
         "wall_clock_s": float(seed0[-1]["wall_time"]), "process_s": time.time() - start,
         "env_steps_per_s": float(np.median(sps)),
         "s_per_1M_steps": 1e6 / float(np.median(sps)) * len(args.seeds) if sps else None,
+        "compile_s": summary["seconds"]["compile"], "seconds": summary["seconds"],
         "final_eval_return": summary["eval_return"], "final_eval_return_std": summary["eval_return_std"],
         "final_forward_distance": summary["eval_forward_distance"], "final_y_deviation": summary["eval_y_deviation"],
         "final_com_band": summary["eval_com_band"], "final_eval_length": summary["eval_length"],
@@ -99,8 +101,6 @@ def main() -> None:
             results.append({"num_envs": n, "error": f"exit {proc.returncode}"})
             continue
         r = json.loads(lines[-1][len("RESULT "):])
-        compiled = [l for l in proc.stdout.splitlines() if l.startswith("compiled the training chunk")]
-        r["compile_s"] = float(compiled[-1].split()[-2]) if compiled else None
         results.append(r)
         print(f"num_envs {n}: {r['env_steps_per_s']:,.0f} env steps/s, compile {r['compile_s']} s, {r['wall_clock_s']:.1f} s wall clock, "
               f"eval {r['final_eval_return']:.1f}", flush=True)

@@ -38,7 +38,7 @@ from flax import struct
 from retd3_jax.agents import ppo
 from retd3_jax.agents.ppo import PPOAgent, PPOConfig, Rollout
 from retd3_jax.envs.wrappers import terminated
-from retd3_jax.training import _sizes
+from retd3_jax.training import _sizes, over_seeds
 
 UPDATE_METRICS = ("critic_loss", "actor_loss", "q_mean", "target_mean", "entropy", "approx_kl", "clip_fraction")
 
@@ -173,4 +173,4 @@ def make_ppo_multi_seed(env: Env, config: PPOTrainConfig) -> tuple[Callable, Cal
             "restrict JAX to one device (e.g. CUDA_VISIBLE_DEVICES=0)"
         )
     init, train_chunk = make_pure_ppo_fns(env, config)
-    return jax.jit(jax.vmap(init)), jax.jit(jax.vmap(train_chunk), donate_argnums=0)
+    return jax.jit(over_seeds(init)), jax.jit(over_seeds(train_chunk), donate_argnums=0)

@@ -37,7 +37,7 @@ import numpy as np
 
 from retd3_jax import envs, policy_file
 from retd3_jax.agents.off_policy import ALGORITHMS, AgentConfig
-from retd3_jax.training import TrainConfig, make_evaluate, make_multi_seed
+from retd3_jax.training import TrainConfig, make_multi_seed, make_multi_seed_evaluate
 from retd3_jax.agents.ppo import PPOConfig
 from retd3_jax.ppo_training import PPOTrainConfig, make_ppo_multi_seed
 
@@ -484,7 +484,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
     wrapped = envs.wrap_for_training(env, episode_length)
     seeds = list(cfg["seeds"])
     init, train_chunk, per_chunk = make_trainer(cfg, wrapped)
-    evaluate = jax.jit(jax.vmap(make_evaluate(env, cfg["eval_episodes"], episode_length)))
+    evaluate = jax.jit(make_multi_seed_evaluate(env, cfg["eval_episodes"], episode_length))
     # Where this process's wall clock went (summary.json "seconds"): the 1M-steps-in-30-s goal
     # (docs/benchmarks.md) is decided by these, not by the training rate.
     seconds = {"build": time.time() - launch, "init": 0.0, "compile": 0.0, "train": 0.0, "evaluate": 0.0, "checkpoint": 0.0}
@@ -493,11 +493,22 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
     host = {"wall_time": 0.0}
     start_step = None
+    if resume and checkpoints.latest_step() is None:
+        raise RunError(f"--resume {run_dir}: the run has no checkpoint yet; nothing to continue")
+    eval_keys = jax.random.split(evaluation_key(seeds), len(seeds))  # one per seed, the same at every evaluation
+    # XLA compiles outside the GIL, and every function here compiles from shapes alone: init, the
+    # chunk and the evaluation compile side by side, so the wall clock pays about the longest of
+    # the three plus the tracing of all (docs/benchmarks.md, "Where the compile time goes").
+    with _timed(seconds, "compile"), concurrent.futures.ThreadPoolExecutor(2) as pool:
+        shapes = jax.eval_shape(init, keys)
+        init_compiling = pool.submit(lambda: init.lower(keys).compile())
+        evaluate_compiling = pool.submit(lambda: evaluate.lower(shapes.agent.actor_params, eval_keys).compile())
+        train_chunk = train_chunk.lower(shapes).compile()
+        init, evaluate = init_compiling.result(), evaluate_compiling.result()
+    print(f"compiled init, the training chunk and the evaluation in {seconds['compile']:.1f} s")
     with _timed(seconds, "init"):  # a resume's restore included
         ts = jax.block_until_ready(init(keys))
         if resume:
-            if checkpoints.latest_step() is None:
-                raise RunError(f"--resume {run_dir}: the run has no checkpoint yet; nothing to continue")
             ts, start_step, host = checkpoints.restore(ts, host)
             print(f"resumed {run_dir} at {start_step:,} env steps")
     log = MetricsLog(run_dir, start_step if resume else None)
@@ -506,7 +517,6 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
     total = cfg["total_steps"]
     next_eval = (env_steps // cfg["eval_every"] + 1) * cfg["eval_every"]
     next_ckpt = (env_steps // cfg["checkpoint_every"] + 1) * cfg["checkpoint_every"]
-    eval_keys = jax.random.split(evaluation_key(seeds), len(seeds))  # one per seed, the same at every evaluation
     latest_eval = float("nan")
     last_evaluation = None  # (env_steps, result): the final one is reused by `finish`
 
@@ -516,13 +526,6 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
         stop["requested"] = True
 
     old_handler = signal.signal(signal.SIGTERM, request_stop)
-    # XLA compiles outside the GIL: building the evaluation beside the chunk saves its whole
-    # compile time (on the GPU about as long as the chunk's) from the wall clock.
-    with _timed(seconds, "compile"), concurrent.futures.ThreadPoolExecutor(1) as pool:
-        evaluate_compiling = pool.submit(lambda: evaluate.lower(ts.agent.actor_params, eval_keys).compile())
-        train_chunk = train_chunk.lower(ts).compile()
-        evaluate = evaluate_compiling.result()
-    print(f"compiled the training chunk and the evaluation in {seconds['compile']:.1f} s")
     bar = _progress(cfg["progress"], total, env_steps)
     t0 = launch - host["wall_time"]
     try:

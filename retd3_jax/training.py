@@ -245,7 +245,7 @@ def make_multi_seed(env: Env, config: TrainConfig) -> tuple[Callable, Callable]:
     one device; chunks then differ from a one-device run, because every device draws its own
     exploration noise and replay indices. Metrics are over all envs and devices.
     """
-    init = jax.vmap(_make_init(env, config))
+    init = over_seeds(_make_init(env, config))
     n_dev = jax.device_count()
     if n_dev == 1:
         return jax.jit(init), jax.jit(_seeds_in_lockstep(_make_chunk(env, config)), donate_argnums=0)
@@ -294,6 +294,24 @@ def _state_specs(ts: TrainState) -> TrainState:
     )
 
 
+def over_seeds(fn: Callable) -> Callable:
+    """`jax.vmap(fn)` over the leading seed axis of every argument and output, except that one seed
+    is squeezed out and put back instead of vmapped.
+
+    Why: tracing is most of the compile time of a short run (docs/benchmarks.md, "Where the
+    compile time goes"), and every vmap level batches the whole MJX step once more; one seed, the
+    common case, needs none.
+    """
+
+    def fn_over_seeds(*args):
+        if jax.tree.leaves(args)[0].shape[0] == 1:
+            out = fn(*jax.tree.map(lambda x: x[0], args))
+            return jax.tree.map(lambda x: x[None], out)
+        return jax.vmap(fn)(*args)
+
+    return fn_over_seeds
+
+
 def _seeds_in_lockstep(train_chunk: Callable) -> Callable:
     """train_chunk vmapped over seeds with the counters unbatched (see `make_multi_seed`)."""
     counters = ("env_steps", "step", "size", "insert_pos")
@@ -311,6 +329,8 @@ def _seeds_in_lockstep(train_chunk: Callable) -> Callable:
 
     def multi_chunk(ts: TrainState):
         n_seeds = ts.env_steps.shape[0]
+        if n_seeds == 1:
+            return over_seeds(train_chunk)(ts)
         axes = shared_counters(jax.tree.map(lambda _: 0, ts), (None,) * len(counters))
         chunk = jax.vmap(train_chunk, in_axes=(axes,), out_axes=(axes, 0))
         ts, metrics = chunk(shared_counters(ts, tuple(c[0] for c in get_counters(ts))))
@@ -345,8 +365,22 @@ def make_evaluate(env: Env, num_episodes: int, episode_length: int) -> Callable[
     Runs `env.unwrapped`: training wrappers would auto-reset mid-trace and
     truncate on their own clock; here the time limit is `episode_length`.
     """
+    _check_episodes(num_episodes, episode_length)
+    episode = _make_episode(env, episode_length)
+
+    def evaluate(actor_params, key):
+        return jax.vmap(episode, in_axes=(None, 0))(actor_params, jax.random.split(key, num_episodes))
+
+    return evaluate
+
+
+def _check_episodes(num_episodes: int, episode_length: int) -> None:
     if num_episodes < 1 or episode_length < 1:
         raise ValueError(f"need num_episodes, episode_length >= 1, got {num_episodes}, {episode_length}")
+
+
+def _make_episode(env: Env, episode_length: int) -> Callable[[Any, jax.Array], EvalResult]:
+    """`episode(actor_params, key)`: one deterministic episode, its state frozen once done."""
     base = env.unwrapped
 
     def episode(actor_params, key):
@@ -363,8 +397,23 @@ def make_evaluate(env: Env, num_episodes: int, episode_length: int) -> Callable[
         )
         return EvalResult(jnp.sum(rewards), jnp.sum(alive), rewards, alive, metrics)
 
-    def evaluate(actor_params, key):
-        return jax.vmap(episode, in_axes=(None, 0))(actor_params, jax.random.split(key, num_episodes))
+    return episode
+
+
+def make_multi_seed_evaluate(env: Env, num_episodes: int, episode_length: int) -> Callable[[Any, jax.Array], EvalResult]:
+    """`jax.vmap(make_evaluate(...))` over a leading seed axis of actor_params and keys, with the
+    same episodes, but the seeds' episodes batched as one flat axis: one vmap level over the env
+    instead of two, which halves the tracing of the MJX step (`over_seeds` says why that counts)."""
+    _check_episodes(num_episodes, episode_length)
+    episode = _make_episode(env, episode_length)
+
+    def evaluate(actor_params, keys):
+        n_seeds = keys.shape[0]
+        episode_keys = jax.vmap(lambda k: jax.random.split(k, num_episodes))(keys)
+        flat_keys = episode_keys.reshape(n_seeds * num_episodes, *episode_keys.shape[2:])
+        flat_params = jax.tree.map(lambda p: jnp.repeat(p, num_episodes, axis=0), actor_params)
+        flat = jax.vmap(episode)(flat_params, flat_keys)
+        return jax.tree.map(lambda x: x.reshape(n_seeds, num_episodes, *x.shape[1:]), flat)
 
     return evaluate
 

@@ -133,3 +133,16 @@ def test_brax_peer_ppo_batch_matches_ours_and_refuses_what_brax_would_assert_on(
         ppo_batch_size(4096, 8, 256)  # 256 x 8 = 2048: the batch that made Brax assert on the H100
     with pytest.raises(SystemExit, match="--ppo-minibatches"):
         ppo_batch_size(4, 8)
+
+
+def test_compile_time_toy_cpu(tmp_path):
+    from bench import compile_time
+
+    out = tmp_path / "compile.json"
+    r = compile_time.main(["--num-envs", "4", "--seeds", "0", "1", "--eval-episodes", "1", "--buffer-size", "1024",
+                           "--json", str(out)])
+    assert json.loads(out.read_text()) == json.loads(json.dumps(r))
+    assert r["num_envs"] == 4 and r["seeds"] == 2
+    parts = [f"{f}_{p}_s" for f in ("init", "train_chunk", "evaluate") for p in ("lower", "compile")]
+    assert all(_positive(r[k]) for k in parts)
+    assert math.isclose(r["lower_total_s"] + r["compile_total_s"], sum(r[k] for k in parts))

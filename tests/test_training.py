@@ -8,7 +8,16 @@ from toy_envs import TOY_NUM_EVAL as NUM_EVAL
 from toy_envs import count_primitive, toy_point_mass, toy_train_config
 
 from retd3_jax.agents import AgentConfig
-from retd3_jax.training import TrainConfig, evaluate, make_multi_seed, make_pure_train_fns, make_train_fns
+from retd3_jax.training import (
+    TrainConfig,
+    evaluate,
+    make_evaluate,
+    make_multi_seed,
+    make_multi_seed_evaluate,
+    make_pure_train_fns,
+    make_train_fns,
+    over_seeds,
+)
 
 # Compiling init / train_chunk / evaluate dominates CPU time, so every test below shares one
 # training run (and one compilation of each function) wherever it can.
@@ -150,6 +159,45 @@ def test_multi_seed_keeps_real_branches():
     multi_init, multi_chunk = make_multi_seed(POINT_MASS, CONFIG)
     multi = count_primitive(jax.make_jaxpr(multi_chunk)(jax.eval_shape(multi_init, keys)).jaxpr, "cond")
     assert single == multi == 2  # learning has started?  actor update due?
+
+
+def test_one_seed_runs_unvmapped_and_matches_the_single_seed_run(run):
+    """over_seeds squeezes one seed instead of vmapping it (half the tracing of the env step):
+    the state and metrics keep their seed axis of 1, and the run is the plain one."""
+    init, train_chunk = make_multi_seed(POINT_MASS, CONFIG)
+    keys = jax.random.PRNGKey(0)[None]
+    jaxpr = jax.make_jaxpr(train_chunk)(jax.eval_shape(init, keys)).jaxpr
+    assert count_primitive(jaxpr, "cond") == 2
+    ts = init(keys)
+    assert ts.buffer.obs.shape == (1, CONFIG.agent.buffer_capacity, 4) and ts.env_steps.shape == (1,)
+    for _ in range(SNAPSHOT_CHUNK):
+        ts, m = train_chunk(ts)
+    assert m["critic_loss"].shape == (1,)
+    actor, critic, env_steps = run["snapshot"]
+    assert int(ts.env_steps[0]) == int(env_steps)
+    got = jax.tree.leaves(jax.tree.map(lambda x: x[0], (ts.agent.actor_params, ts.agent.critic_params)))
+    for g, w in zip(got, jax.tree.leaves((actor, critic))):
+        np.testing.assert_allclose(g, w, rtol=1e-4, atol=1e-5)
+    # several seeds still vmap: the same function of two stacked copies gives two copies
+    doubled = over_seeds(lambda x, y: (x * y, x + 1))(jnp.arange(2.0), jnp.full(2, 3.0))
+    np.testing.assert_array_equal(doubled[0], [0.0, 3.0])
+    np.testing.assert_array_equal(doubled[1], [1.0, 2.0])
+
+
+def test_multi_seed_evaluate_equals_per_seed_evaluate(run):
+    """Seeds' episodes batched on one flat axis replay exactly the episodes of a per-seed vmap."""
+    params = run["ts"].agent.actor_params
+    other = jax.tree.map(lambda x: x * 0.5, params)
+    stacked = jax.tree.map(lambda a, b: jnp.stack([a, b]), params, other)
+    keys = jax.random.split(jax.random.PRNGKey(3), 2)
+    flat = jax.jit(make_multi_seed_evaluate(POINT_MASS, NUM_EVAL, EPISODE_LENGTH))(stacked, keys)
+    nested = jax.jit(jax.vmap(make_evaluate(POINT_MASS, NUM_EVAL, EPISODE_LENGTH)))(stacked, keys)
+    assert flat.rewards.shape == (2, NUM_EVAL, EPISODE_LENGTH)
+    for a, b in zip(jax.tree.leaves(flat), jax.tree.leaves(nested)):
+        np.testing.assert_allclose(a, b, rtol=1e-5, atol=1e-5)
+    assert not np.allclose(flat.returns[0], flat.returns[1])
+    with pytest.raises(ValueError, match="num_episodes"):
+        make_multi_seed_evaluate(POINT_MASS, 0, EPISODE_LENGTH)
 
 
 def test_evaluate_traces_are_deterministic_and_consistent(run):

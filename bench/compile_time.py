@@ -1,0 +1,73 @@
+"""Where the compile time of a launch goes: tracing + lowering, then XLA compilation, per function.
+
+    python -m bench.compile_time --num-envs 4096 --seeds 0 --json OUT.json
+
+Builds the three functions `train.py` compiles (`retd3_jax.runner.run`: init, the training chunk
+and the evaluation) for the default parallel preset and times, one after the other in this process,
+each one's `jit(...).lower(shapes)` (Python: tracing the MJX step, vmap's batching, lowering to
+StableHLO; holds the GIL, so in `runner.run` these add up) and then each one's `.compile()` (XLA;
+outside the GIL, so in `runner.run` they overlap). A cold process, no persistent compile cache.
+Tracing order matters: a function traced first pays for JAX's caches the later ones reuse. Runs
+on the CPU at toy size (the test does).
+"""
+
+from __future__ import annotations
+
+import argparse
+import time
+
+import jax
+import jax.numpy as jnp
+
+from bench.common import write_json
+from retd3_jax import envs, runner
+from retd3_jax.training import make_multi_seed_evaluate
+
+
+def measure(overrides: dict) -> dict:
+    cfg = runner.resolve_config(dict(overrides, progress=False))
+    env = envs.make("LaikagoWalk", **cfg["env"])
+    length = env.config.episode_length
+    init, chunk, _ = runner.make_trainer(cfg, envs.wrap_for_training(env, length))
+    evaluate = jax.jit(make_multi_seed_evaluate(env, cfg["eval_episodes"], length))
+    keys = jnp.stack([jax.random.PRNGKey(s) for s in cfg["seeds"]])
+    eval_keys = jax.random.split(runner.evaluation_key(cfg["seeds"]), len(cfg["seeds"]))
+    shapes = jax.eval_shape(init, keys)
+    lowered, result = {}, {}
+    for name, fn, args in (("init", init, (keys,)), ("train_chunk", chunk, (shapes,)),
+                           ("evaluate", evaluate, (shapes.agent.actor_params, eval_keys))):
+        t = time.perf_counter()
+        lowered[name] = fn.lower(*args)
+        result[f"{name}_lower_s"] = time.perf_counter() - t
+    for name, low in lowered.items():
+        t = time.perf_counter()
+        low.compile()
+        result[f"{name}_compile_s"] = time.perf_counter() - t
+    result["lower_total_s"] = sum(v for k, v in result.items() if k.endswith("_lower_s"))
+    result["compile_total_s"] = sum(v for k, v in result.items() if k.endswith("_compile_s"))
+    return dict(result, algo=cfg["algo"], num_envs=cfg["num_envs"], seeds=len(cfg["seeds"]),
+                eval_episodes=cfg["eval_episodes"], device=jax.devices()[0].device_kind, jax=jax.__version__)
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--algo", default="retd3")
+    p.add_argument("--num-envs", type=int, default=4096)
+    p.add_argument("--seeds", type=int, nargs="+", default=[0])
+    p.add_argument("--eval-episodes", type=int, default=2)
+    p.add_argument("--buffer-size", type=int, default=None, help="smaller for toy runs")
+    p.add_argument("--json", default=None)
+    args = p.parse_args(argv)
+    overrides = dict(algo=args.algo, num_envs=args.num_envs, seeds=args.seeds, eval_episodes=args.eval_episodes,
+                     buffer_size=args.buffer_size)
+    result = measure(overrides)
+    for name in ("init", "train_chunk", "evaluate"):
+        print(f"{name:<12} lower {result[f'{name}_lower_s']:6.1f} s   compile {result[f'{name}_compile_s']:6.1f} s")
+    print(f"{'total':<12} lower {result['lower_total_s']:6.1f} s   compile {result['compile_total_s']:6.1f} s "
+          f"({result['device']}, {args.num_envs} envs, {len(args.seeds)} seed(s))")
+    write_json(args.json, result)
+    return result
+
+
+if __name__ == "__main__":
+    main()
