@@ -485,17 +485,17 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
     seeds = list(cfg["seeds"])
     init, train_chunk, per_chunk = make_trainer(cfg, wrapped)
     evaluate = jax.jit(make_multi_seed_evaluate(env, cfg["eval_episodes"], episode_length))
-    # Where this process's wall clock went (summary.json "seconds"): the 1M-steps-in-30-s goal
-    # (docs/benchmarks.md) is decided by these, not by the training rate.
-    seconds = {"build": time.time() - launch, "init": 0.0, "compile": 0.0, "train": 0.0, "evaluate": 0.0, "checkpoint": 0.0}
-
     checkpoints = Checkpoints(run_dir / "checkpoints", cfg["save_buffer"])
     keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
+    eval_keys = jax.random.split(evaluation_key(seeds), len(seeds))  # one per seed, the same at every evaluation
+    # Where this process's wall clock went (summary.json "seconds"): the 1M-steps-in-30-s goal
+    # (docs/benchmarks.md) is decided by these, not by the training rate. "build" holds the env,
+    # the functions, the checkpoint manager and the first device work (the keys).
+    seconds = {"build": time.time() - launch, "init": 0.0, "compile": 0.0, "train": 0.0, "evaluate": 0.0, "checkpoint": 0.0}
     host = {"wall_time": 0.0}
     start_step = None
     if resume and checkpoints.latest_step() is None:
         raise RunError(f"--resume {run_dir}: the run has no checkpoint yet; nothing to continue")
-    eval_keys = jax.random.split(evaluation_key(seeds), len(seeds))  # one per seed, the same at every evaluation
     # XLA compiles outside the GIL, and every function here compiles from shapes alone: init, the
     # chunk and the evaluation compile side by side, so the wall clock pays about the longest of
     # the three plus the tracing of all (docs/benchmarks.md, "Where the compile time goes").
@@ -511,7 +511,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
         if resume:
             ts, start_step, host = checkpoints.restore(ts, host)
             print(f"resumed {run_dir} at {start_step:,} env steps")
-    log = MetricsLog(run_dir, start_step if resume else None)
+        log = MetricsLog(run_dir, start_step if resume else None)
 
     env_steps = int(np.asarray(ts.env_steps)[0])
     total = cfg["total_steps"]

@@ -119,6 +119,8 @@ def test_a_run_writes_every_artefact(finished_run):
     assert set(seconds) == {"build", "init", "compile", "train", "evaluate", "checkpoint", "finish"}
     assert all(v >= 0 for v in seconds.values()) and seconds["compile"] > 0 and seconds["train"] > 0
     assert sum(seconds.values()) <= summary["wall_clock_s"] + 1e-3
+    # nothing large goes untimed (on the GPU 4.5 s once did: the keys and the checkpoint manager)
+    assert sum(seconds.values()) >= 0.9 * summary["wall_clock_s"], (seconds, summary["wall_clock_s"])
     assert (run / "reward_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     traces = np.load(run / "final_eval.npz")
     assert traces["metric_com_height"].shape[:2] == (2, 1)
