@@ -496,15 +496,18 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
     start_step = None
     if resume and checkpoints.latest_step() is None:
         raise RunError(f"--resume {run_dir}: the run has no checkpoint yet; nothing to continue")
-    # XLA compiles outside the GIL, and every function here compiles from shapes alone: init, the
-    # chunk and the evaluation compile side by side, so the wall clock pays about the longest of
-    # the three plus the tracing of all (docs/benchmarks.md, "Where the compile time goes").
+    # XLA compiles outside the GIL, so on one device init, the chunk and the evaluation compile
+    # side by side from shapes alone: the wall clock pays about the longest of the three plus the
+    # tracing of all (docs/benchmarks.md, "Where the compile time goes"). On several devices the
+    # sharded state's layouts are known only from init's output, so init runs first.
     with _timed(seconds, "compile"), concurrent.futures.ThreadPoolExecutor(2) as pool:
-        shapes = jax.eval_shape(init, keys)
-        init_compiling = pool.submit(lambda: init.lower(keys).compile())
+        sharded = jax.device_count() > 1
+        shapes = jax.block_until_ready(init(keys)) if sharded else jax.eval_shape(init, keys)
+        init_compiling = None if sharded else pool.submit(lambda: init.lower(keys).compile())
         evaluate_compiling = pool.submit(lambda: evaluate.lower(shapes.agent.actor_params, eval_keys).compile())
         train_chunk = train_chunk.lower(shapes).compile()
-        init, evaluate = init_compiling.result(), evaluate_compiling.result()
+        evaluate = evaluate_compiling.result()
+        init = init_compiling.result() if init_compiling else init
     print(f"compiled init, the training chunk and the evaluation in {seconds['compile']:.1f} s")
     with _timed(seconds, "init"):  # a resume's restore included
         ts = jax.block_until_ready(init(keys))

@@ -5,6 +5,7 @@ could set it, so the runs happen in child processes (tests/multidevice_worker.py
 one device and one with two, started together. The tests below judge what they recorded.
 """
 
+import json
 import os
 import subprocess
 import sys
@@ -166,3 +167,21 @@ def test_update_with_axis_name_under_vmap_matches_the_whole_batch():
     assert float(want["actor_updated"]) == 1.0
     moved = jnp.abs(want_state.actor_params["params"]["mlp"]["out"]["bias"] - state.actor_params["params"]["mlp"]["out"]["bias"])
     assert float(moved.max()) > 0
+
+
+def test_train_py_runs_data_parallel_on_two_devices(tmp_path):
+    """The whole command on two devices: the runner compiles the chunk and the evaluation for the
+    sharded state's layouts (lowered from shapes alone, they were built for one device and refused
+    the sharded arrays)."""
+    root = WORKER.parent.parent
+    flags = f"{os.environ.get('XLA_FLAGS', '')} --xla_force_host_platform_device_count=2".strip()
+    env = dict(os.environ, JAX_PLATFORMS="cpu", XLA_FLAGS=flags)
+    cmd = [sys.executable, str(root / "train.py"), "--num-envs", "8", "--batch-size", "16", "--buffer-size", "4096",
+           "--total-steps", "512", "--eval-every", "512", "--eval-episodes", "1", "--hidden", "16", "16",
+           "--env-config", '{"episode_length": 50}', "--no-progress", "--compile-cache", "none",
+           "--logdir", str(tmp_path), "--run-name", "r"]
+    proc = subprocess.run(cmd, env=env, cwd=root, capture_output=True, text=True, timeout=TIMEOUT_S)
+    assert proc.returncode == 0, proc.stdout[-3000:] + proc.stderr[-3000:]
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["env_steps"] >= 512 and np.isfinite(summary["eval_return"])
+    assert (tmp_path / "r" / "policy.npz").exists()
