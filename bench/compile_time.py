@@ -17,21 +17,15 @@ import argparse
 import time
 
 import jax
-import jax.numpy as jnp
 
 from bench.common import write_json
 from retd3_jax import envs, runner
-from retd3_jax.training import make_multi_seed_evaluate
 
 
 def measure(overrides: dict) -> dict:
     cfg = runner.resolve_config(dict(overrides, progress=False))
-    env = envs.make("LaikagoWalk", **cfg["env"])
-    length = env.config.episode_length
-    init, chunk, _ = runner.make_trainer(cfg, envs.wrap_for_training(env, length))
-    evaluate = jax.jit(make_multi_seed_evaluate(env, cfg["eval_episodes"], length))
-    keys = jnp.stack([jax.random.PRNGKey(s) for s in cfg["seeds"]])
-    eval_keys = jax.random.split(runner.evaluation_key(cfg["seeds"]), len(cfg["seeds"]))
+    init, chunk, _, evaluate = runner.make_functions(cfg, envs.make("LaikagoWalk", **cfg["env"]))
+    keys, eval_keys = runner.seed_keys(cfg["seeds"])
     shapes = jax.eval_shape(init, keys)
     lowered, result = {}, {}
     for name, fn, args in (("init", init, (keys,)), ("train_chunk", chunk, (shapes,)),

@@ -481,13 +481,10 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
 
     env = envs.make("LaikagoWalk", **cfg["env"])
     episode_length = env.config.episode_length
-    wrapped = envs.wrap_for_training(env, episode_length)
     seeds = list(cfg["seeds"])
-    init, train_chunk, per_chunk = make_trainer(cfg, wrapped)
-    evaluate = jax.jit(make_multi_seed_evaluate(env, cfg["eval_episodes"], episode_length))
+    init, train_chunk, per_chunk, evaluate = make_functions(cfg, env)
     checkpoints = Checkpoints(run_dir / "checkpoints", cfg["save_buffer"])
-    keys = jnp.stack([jax.random.PRNGKey(s) for s in seeds])
-    eval_keys = jax.random.split(evaluation_key(seeds), len(seeds))  # one per seed, the same at every evaluation
+    keys, eval_keys = seed_keys(seeds)
     # Where this process's wall clock went (summary.json "seconds"): the 1M-steps-in-30-s goal
     # (docs/benchmarks.md) is decided by these, not by the training rate. "build" holds the env,
     # the functions, the checkpoint manager and the first device work (the keys).
@@ -510,7 +507,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
         init = init_compiling.result() if init_compiling else init
     print(f"compiled init, the training chunk and the evaluation in {seconds['compile']:.1f} s")
     with _timed(seconds, "init"):  # a resume's restore included
-        ts = jax.block_until_ready(init(keys))
+        ts = shapes if sharded else jax.block_until_ready(init(keys))  # sharded: init already ran
         if resume:
             ts, start_step, host = checkpoints.restore(ts, host)
             print(f"resumed {run_dir} at {start_step:,} env steps")
@@ -579,6 +576,21 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
 
     final = last_evaluation[1] if last_evaluation and last_evaluation[0] == env_steps else None
     return finish(cfg, run_dir, env, ts, evaluate, eval_keys, log.rows, t0, seconds, final)
+
+
+def make_functions(cfg: dict[str, Any], env) -> tuple[Any, Any, int, Any]:
+    """(init, train_chunk, transitions per chunk and seed, evaluate): the jitted functions of a run
+    on `env` (unwrapped), as `run` compiles them; `bench/compile_time.py` times the same ones."""
+    episode_length = env.config.episode_length
+    init, train_chunk, per_chunk = make_trainer(cfg, envs.wrap_for_training(env, episode_length))
+    evaluate = jax.jit(make_multi_seed_evaluate(env, cfg["eval_episodes"], episode_length))
+    return init, train_chunk, per_chunk, evaluate
+
+
+def seed_keys(seeds: list[int]) -> tuple[jax.Array, jax.Array]:
+    """(init keys, evaluation keys), one of each per seed; the evaluation keys are the same at
+    every evaluation."""
+    return jnp.stack([jax.random.PRNGKey(s) for s in seeds]), jax.random.split(evaluation_key(seeds), len(seeds))
 
 
 def export_policies(cfg, env, ts, per_seed_eval, directory: Path, pattern: str) -> list[Path]:

@@ -365,8 +365,7 @@ def make_evaluate(env: Env, num_episodes: int, episode_length: int) -> Callable[
     Runs `env.unwrapped`: training wrappers would auto-reset mid-trace and
     truncate on their own clock; here the time limit is `episode_length`.
     """
-    _check_episodes(num_episodes, episode_length)
-    episode = _make_episode(env, episode_length)
+    episode = _make_episode(env, num_episodes, episode_length)
 
     def evaluate(actor_params, key):
         return jax.vmap(episode, in_axes=(None, 0))(actor_params, jax.random.split(key, num_episodes))
@@ -374,13 +373,11 @@ def make_evaluate(env: Env, num_episodes: int, episode_length: int) -> Callable[
     return evaluate
 
 
-def _check_episodes(num_episodes: int, episode_length: int) -> None:
+def _make_episode(env: Env, num_episodes: int, episode_length: int) -> Callable[[Any, jax.Array], EvalResult]:
+    """`episode(actor_params, key)`: one deterministic episode, its state frozen once done
+    (num_episodes only checked here, for both evaluations)."""
     if num_episodes < 1 or episode_length < 1:
         raise ValueError(f"need num_episodes, episode_length >= 1, got {num_episodes}, {episode_length}")
-
-
-def _make_episode(env: Env, episode_length: int) -> Callable[[Any, jax.Array], EvalResult]:
-    """`episode(actor_params, key)`: one deterministic episode, its state frozen once done."""
     base = env.unwrapped
 
     def episode(actor_params, key):
@@ -404,8 +401,7 @@ def make_multi_seed_evaluate(env: Env, num_episodes: int, episode_length: int) -
     """`jax.vmap(make_evaluate(...))` over a leading seed axis of actor_params and keys, with the
     same episodes, but the seeds' episodes batched as one flat axis: one vmap level over the env
     instead of two, which halves the tracing of the MJX step (`over_seeds` says why that counts)."""
-    _check_episodes(num_episodes, episode_length)
-    episode = _make_episode(env, episode_length)
+    episode = _make_episode(env, num_episodes, episode_length)
 
     def evaluate(actor_params, keys):
         n_seeds = keys.shape[0]
