@@ -480,7 +480,6 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
     (run_dir / CONFIG_FILE).write_text(json.dumps(cfg, indent=2) + "\n")
 
     env = envs.make("LaikagoWalk", **cfg["env"])
-    episode_length = env.config.episode_length
     seeds = list(cfg["seeds"])
     init, train_chunk, per_chunk, evaluate = make_functions(cfg, env)
     checkpoints = Checkpoints(run_dir / "checkpoints", cfg["save_buffer"])
