@@ -61,6 +61,8 @@ def run(args) -> dict:
         # the wall time too, so a run cut off by a timeout still gives its rate between reports
         print(f"  {args.algo} step {int(step):>10,}  eval reward {reports[-1][2]:8.1f}  "
               f"at {reports[-1][0] - start:7.1f} s", flush=True)
+        # a run cut off by a timeout still leaves its rate between the reports it made
+        write_json(args.json, summarize(args, reports, start, shimmed, finished=False))
 
     hidden = tuple(args.hidden)
     start = time.time()
@@ -83,15 +85,24 @@ def run(args) -> dict:
             network_factory=functools.partial(ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=hidden,
                                               value_hidden_layer_sizes=hidden),
         )
-    wall = time.time() - start
+    return summarize(args, reports, start, shimmed, finished=True)
+
+
+def summarize(args, reports: list[tuple[float, int, float]], start: float, shimmed: bool, finished: bool) -> dict:
+    """The result so far; the steady rate is taken from the 2nd report on (compilation and the
+    first evaluation excluded), so it needs three reports."""
+    import jax
+
     steady = None
-    if len(reports) >= 3:  # from the 2nd report on: compilation and the first evaluation excluded
+    if len(reports) >= 3:
         (t0, s0, _), (t1, s1, _) = reports[1], reports[-1]
         steady = (s1 - s0) / (t1 - t0) if t1 > t0 else None
     return {
         "algo": f"brax_{args.algo}", "num_envs": args.num_envs, "batch_size": args.batch_size,
-        "updates_per_step": args.updates_per_step, "total_steps": args.total_steps, "wall_clock_s": wall,
-        "env_steps_per_s": steady, "reports": reports, "final_eval_reward": reports[-1][2] if reports else None,
+        "updates_per_step": args.updates_per_step, "total_steps": args.total_steps, "finished": finished,
+        "wall_clock_s": time.time() - start, "env_steps_per_s": steady,
+        "reports": [(t - start, s, r) for t, s, r in reports],
+        "final_eval_reward": reports[-1][2] if reports else None,
         "shim_installed": shimmed, "device": str(jax.devices()[0].device_kind), "jax": jax.__version__,
     }
 

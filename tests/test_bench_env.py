@@ -86,11 +86,35 @@ def test_brax_peer_sac_runs_on_our_env_toy_cpu(tmp_path):
     result = brax_peer.main(["--algo", "sac", "--num-envs", "4", "--batch-size", "32", "--updates-per-step", "1",
                              "--total-steps", "400", "--learning-starts", "64", "--hidden", "16", "16",
                              "--episode-length", "30", "--eval-envs", "2", "--num-evals", "3", "--json", str(out)])
-    assert json.loads(out.read_text())["algo"] == "brax_sac"
+    written = json.loads(out.read_text())
+    assert written["algo"] == "brax_sac" and written["finished"] is True
+    times = [t for t, _, _ in result["reports"]]
+    assert times == sorted(times) and 0 < times[-1] <= result["wall_clock_s"]
     steps = [s for _, s, _ in result["reports"]]
     assert len(steps) == 3 and steps[0] == 0 and steps[-1] >= 400
     assert _positive(result["env_steps_per_s"]) and _positive(result["wall_clock_s"])
     assert math.isfinite(result["final_eval_reward"])
+
+
+def test_brax_peer_keeps_the_reports_of_a_run_cut_off(tmp_path, monkeypatch):
+    # On the GPU the peer runs under a timeout; what it reported before being stopped must be on disk.
+    from brax.training.agents.sac import train as sac_train
+
+    from bench import brax_peer
+
+    def train_cut_off(progress_fn, **_):
+        for step in (0, 4096, 8192):
+            progress_fn(step, {"eval/episode_reward": 1.0 + step})
+        raise KeyboardInterrupt  # what the timeout's signal looks like from inside
+
+    monkeypatch.setattr(sac_train, "train", train_cut_off)
+    out = tmp_path / "brax.json"
+    with pytest.raises(KeyboardInterrupt):
+        brax_peer.main(["--algo", "sac", "--num-envs", "4", "--json", str(out)])
+    written = json.loads(out.read_text())
+    assert written["finished"] is False
+    assert [s for _, s, _ in written["reports"]] == [0, 4096, 8192] and written["final_eval_reward"] == 8193.0
+    assert written["env_steps_per_s"] is None or written["env_steps_per_s"] > 0
 
 
 def test_train_throughput_toy_cpu(tmp_path):
