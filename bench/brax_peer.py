@@ -6,9 +6,10 @@
 Brax 0.14.2's training agents call `jax.device_put_replicated`, which JAX 0.10 removed. This file
 (benchmarks only, never the package) puts back a stand-in with the old meaning (stack `x` once per
 device, put the stack on those devices) before importing them; nothing else of Brax is changed.
-Reported: env steps/s between the first and the last progress report (so compilation and the first
-evaluation are excluded, as our `steps_per_sec` excludes them), wall clock from the call to the
-end including compilation, and the final evaluation reward Brax reports. Settings are matched to
+Reported: env steps/s of Brax's training epochs by Brax's own clock (`training/sps`, evaluation
+excluded, as our `steps_per_sec` excludes it; see `summarize`), the rate between reports too (its
+evaluator compiles again at the 2nd and 3rd evaluation: about 15 s each on an H200, 2026-12-16),
+wall clock from the call to the end including compilation, and the final evaluation reward Brax reports. Settings are matched to
 ours where Brax has them: num_envs, batch size, gradient updates per env step, learning rate,
 discount, tau, network sizes (256-256), episode length 600; Brax's own defaults otherwise (e.g. its
 SAC learns alpha). Runs on the CPU at toy size in the tests.
@@ -23,6 +24,9 @@ import time
 from pathlib import Path
 
 from bench.common import write_json
+
+
+BRAX_TIMINGS = ("training/sps", "training/walltime", "eval/epoch_eval_time", "eval/sps")
 
 
 def install_device_put_replicated_shim() -> bool:
@@ -55,14 +59,16 @@ def run(args) -> dict:
 
     env = envs.make("LaikagoWalk", episode_length=args.episode_length)
     reports: list[tuple[float, int, float]] = []
+    timings: list[dict] = []  # Brax's own per-epoch timings, where it reports them
 
     def progress(step, metrics):
         reports.append((time.time(), int(step), float(metrics.get("eval/episode_reward", float("nan")))))
+        timings.append({k: float(metrics[k]) for k in BRAX_TIMINGS if k in metrics})
         # the wall time too, so a run cut off by a timeout still gives its rate between reports
         print(f"  {args.algo} step {int(step):>10,}  eval reward {reports[-1][2]:8.1f}  "
               f"at {reports[-1][0] - start:7.1f} s", flush=True)
         # a run cut off by a timeout still leaves its rate between the reports it made
-        write_json(args.json, summarize(args, reports, start, shimmed, finished=False))
+        write_json(args.json, summarize(args, reports, timings, start, shimmed, finished=False))
 
     hidden = tuple(args.hidden)
     start = time.time()
@@ -85,23 +91,31 @@ def run(args) -> dict:
             network_factory=functools.partial(ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=hidden,
                                               value_hidden_layer_sizes=hidden),
         )
-    return summarize(args, reports, start, shimmed, finished=True)
+    return summarize(args, reports, timings, start, shimmed, finished=True)
 
 
-def summarize(args, reports: list[tuple[float, int, float]], start: float, shimmed: bool, finished: bool) -> dict:
-    """The result so far; the steady rate is taken from the 2nd report on (compilation and the
-    first evaluation excluded), so it needs three reports."""
+def summarize(args, reports: list[tuple[float, int, float]], timings: list[dict], start: float, shimmed: bool,
+              finished: bool) -> dict:
+    """The result so far. `env_steps_per_s` is Brax's own `training/sps` (training epochs only,
+    evaluation excluded, as our `steps_per_sec` excludes it), median over the epochs after the first
+    (which compiles); without it, the rate between the 2nd and the last report (evaluations and any
+    recompilation in between included). Both need three reports."""
     import jax
+    import numpy as np
 
-    steady = None
+    between_reports = None
     if len(reports) >= 3:
         (t0, s0, _), (t1, s1, _) = reports[1], reports[-1]
-        steady = (s1 - s0) / (t1 - t0) if t1 > t0 else None
+        between_reports = (s1 - s0) / (t1 - t0) if t1 > t0 else None
+    training_sps = [t["training/sps"] for t in timings[2:] if "training/sps" in t]  # [0]: no training yet
+    brax_sps = float(np.median(training_sps)) if training_sps else None
     return {
         "algo": f"brax_{args.algo}", "num_envs": args.num_envs, "batch_size": args.batch_size,
         "updates_per_step": args.updates_per_step, "total_steps": args.total_steps, "finished": finished,
-        "wall_clock_s": time.time() - start, "env_steps_per_s": steady,
-        "reports": [(t - start, s, r) for t, s, r in reports],
+        "wall_clock_s": time.time() - start,
+        "env_steps_per_s": brax_sps if brax_sps is not None else between_reports,
+        "brax_training_sps": brax_sps, "between_reports_env_steps_per_s": between_reports,
+        "reports": [(t - start, s, r) for t, s, r in reports], "brax_timings": timings,
         "final_eval_reward": reports[-1][2] if reports else None,
         "shim_installed": shimmed, "device": str(jax.devices()[0].device_kind), "jax": jax.__version__,
     }
@@ -142,7 +156,7 @@ def main(argv: list[str] | None = None) -> dict:
     args = p.parse_args(argv)
     args.total_steps = int(args.total_steps)
     result = run(args)
-    print(json.dumps({k: v for k, v in result.items() if k != "reports"}, indent=1))
+    print(json.dumps({k: v for k, v in result.items() if k not in ("reports", "brax_timings")}, indent=1))
     write_json(args.json, result)
     return result
 

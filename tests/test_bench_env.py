@@ -93,6 +93,9 @@ def test_brax_peer_sac_runs_on_our_env_toy_cpu(tmp_path):
     steps = [s for _, s, _ in result["reports"]]
     assert len(steps) == 3 and steps[0] == 0 and steps[-1] >= 400
     assert _positive(result["env_steps_per_s"]) and _positive(result["wall_clock_s"])
+    # Brax's own training clock is what is compared (evaluation excluded), read from its metrics
+    assert result["env_steps_per_s"] == result["brax_training_sps"]
+    assert len(result["brax_timings"]) == 3 and _positive(result["brax_timings"][2]["training/sps"])
     assert math.isfinite(result["final_eval_reward"])
 
 
@@ -103,8 +106,8 @@ def test_brax_peer_keeps_the_reports_of_a_run_cut_off(tmp_path, monkeypatch):
     from bench import brax_peer
 
     def train_cut_off(progress_fn, **_):
-        for step in (0, 4096, 8192):
-            progress_fn(step, {"eval/episode_reward": 1.0 + step})
+        for step, sps in ((0, None), (4096, 10.0), (8192, 500.0), (12288, 700.0)):
+            progress_fn(step, {"eval/episode_reward": 1.0 + step, **({"training/sps": sps} if sps else {})})
         raise KeyboardInterrupt  # what the timeout's signal looks like from inside
 
     monkeypatch.setattr(sac_train, "train", train_cut_off)
@@ -113,8 +116,10 @@ def test_brax_peer_keeps_the_reports_of_a_run_cut_off(tmp_path, monkeypatch):
         brax_peer.main(["--algo", "sac", "--num-envs", "4", "--json", str(out)])
     written = json.loads(out.read_text())
     assert written["finished"] is False
-    assert [s for _, s, _ in written["reports"]] == [0, 4096, 8192] and written["final_eval_reward"] == 8193.0
-    assert written["env_steps_per_s"] is None or written["env_steps_per_s"] > 0
+    assert [s for _, s, _ in written["reports"]] == [0, 4096, 8192, 12288] and written["final_eval_reward"] == 12289.0
+    # the first training epoch (10 steps/s: it compiled) is left out of the median
+    assert written["env_steps_per_s"] == written["brax_training_sps"] == 600.0
+    assert written["between_reports_env_steps_per_s"] > 0
 
 
 def test_train_throughput_toy_cpu(tmp_path):
