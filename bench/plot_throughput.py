@@ -35,8 +35,8 @@ ALGO_LABELS = {"retd3": "RE-TD3", "td3": "TD3", "sac": "SAC", "ddpg": "DDPG", "p
 
 def _train_label(r: dict) -> str:
     algo = r.get("algo") or "retd3"  # train_throughput.py wrote no "algo" before it took --algo
-    if algo.startswith("brax_"):
-        return f"Brax {algo[5:].upper()} (train)"
+    if algo.startswith("brax_"):  # a rate derived from report times, not measured directly, says so
+        return f"Brax {algo[5:].upper()} (train{', estimated' if r.get('estimated') else ''})"
     name = ALGO_LABELS.get(algo, algo)
     if algo == "retd3":  # the writer records no n_critics; its runs use the preset's N=4
         name += f" N={r.get('n_critics', 4)}"

@@ -48,6 +48,14 @@ def test_real_files_and_brax_peer(tmp_path, capsys):
     assert "mixed devices" not in capsys.readouterr().out
 
 
+def test_an_estimated_peer_rate_is_labelled_as_such(tmp_path):
+    brax = _brax(tmp_path, [{"algo": "brax_ppo", "num_envs": 4096, "env_steps_per_s": 7.0, "estimated": True},
+                            {"algo": "brax_sac", "num_envs": 4096, "env_steps_per_s": 5.0}])
+    out = tmp_path / "t.png"
+    plot_throughput.main(["--out", str(out), str(brax)])
+    assert _csv(out) == {("Brax PPO (train, estimated)", 4096): 7.0, ("Brax SAC (train)", 4096): 5.0}
+
+
 def test_merges_series_across_files_and_warns_on_mixed_devices(tmp_path, capsys):
     a = tmp_path / "a.json"
     b = tmp_path / "b.json"
