@@ -175,3 +175,17 @@ def test_compile_time_toy_cpu(tmp_path):
     parts = [f"{f}_{p}_s" for f in ("init", "train_chunk", "evaluate") for p in ("lower", "compile")]
     assert all(_positive(r[k]) for k in parts)
     assert math.isclose(r["lower_total_s"] + r["compile_total_s"], sum(r[k] for k in parts))
+
+
+def test_update_cost_times_ours_and_brax_sac_on_the_same_batches_toy_cpu(tmp_path):
+    from bench import update_cost
+
+    out = tmp_path / "update_cost.json"
+    result = update_cost.main(["--batch-size", "16", "--updates", "2", "--repeats", "2", "--hidden", "8", "8",
+                               "--learners", "retd3", "sac", "brax_sac", "--json", str(out)])
+    assert json.loads(out.read_text())["results"].keys() == {"retd3", "sac", "brax_sac"}
+    for r in result["results"].values():
+        assert r["finite"] and len(r["times_s"]) == 2 and _positive(r["ms_per_update"])
+    assert result["results"]["brax_sac"]["time_ratio_to_brax_sac"] == 1.0
+    with pytest.raises(SystemExit):
+        update_cost.main(["--updates", "0"])
