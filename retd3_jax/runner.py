@@ -232,6 +232,15 @@ def _timed(seconds: dict[str, float], phase: str):
         seconds[phase] += time.time() - start
 
 
+def _compiled(fn_or_future, seconds: dict[str, float]):
+    """The compiled function, waiting for it if it is still compiling in a thread (a
+    Future); the wait counts as compile time, so that the phases never overlap."""
+    if not isinstance(fn_or_future, concurrent.futures.Future):
+        return fn_or_future
+    with _timed(seconds, "compile"):
+        return fn_or_future.result()
+
+
 def load_run_config(run_dir: Path, overrides: dict[str, Any]) -> dict[str, Any]:
     """The saved config of a run to resume, with the few changes a resume may make."""
     path = run_dir / CONFIG_FILE
@@ -493,18 +502,22 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
     if resume and checkpoints.latest_step() is None:
         raise RunError(f"--resume {run_dir}: the run has no checkpoint yet; nothing to continue")
     # XLA compiles outside the GIL, so on one device init, the chunk and the evaluation compile
-    # side by side from shapes alone: the wall clock pays about the longest of the three plus the
-    # tracing of all (docs/benchmarks.md, "Where the compile time goes"). On several devices the
-    # sharded state's layouts are known only from init's output, so init runs first.
-    with _timed(seconds, "compile"), concurrent.futures.ThreadPoolExecutor(2) as pool:
+    # side by side from shapes alone (docs/benchmarks.md, "Where the compile time goes"). Tracing
+    # holds the GIL, so the chunk, needed first, is traced alone before the others start, and
+    # training does not wait for the evaluation: it finishes compiling during the first chunks.
+    # On several devices the sharded state's layouts are known only from init's output, so init
+    # runs first.
+    pool = concurrent.futures.ThreadPoolExecutor(2)
+    with _timed(seconds, "compile"):
         sharded = jax.device_count() > 1
         shapes = jax.block_until_ready(init(keys)) if sharded else jax.eval_shape(init, keys)
+        lowered_chunk = train_chunk.lower(shapes)
         init_compiling = None if sharded else pool.submit(lambda: init.lower(keys).compile())
-        evaluate_compiling = pool.submit(lambda: evaluate.lower(shapes.agent.actor_params, eval_keys).compile())
-        train_chunk = train_chunk.lower(shapes).compile()
-        evaluate = evaluate_compiling.result()
+        evaluate = pool.submit(lambda: evaluate.lower(shapes.agent.actor_params, eval_keys).compile())
+        train_chunk = lowered_chunk.compile()
         init = init_compiling.result() if init_compiling else init
-    print(f"compiled init, the training chunk and the evaluation in {seconds['compile']:.1f} s")
+    pool.shutdown(wait=False)
+    print(f"compiled init and the training chunk in {seconds['compile']:.1f} s (the evaluation compiles on meanwhile)")
     with _timed(seconds, "init"):  # a resume's restore included
         ts = shapes if sharded else jax.block_until_ready(init(keys))  # sharded: init already ran
         if resume:
@@ -538,6 +551,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
             sps = per_chunk * len(seeds) / chunk_s
             rows = [dict(_train_row(metrics, s), steps_per_sec=sps, wall_time=time.time() - t0) for s in range(len(seeds))]
             if env_steps >= next_eval or env_steps >= total:
+                evaluate = _compiled(evaluate, seconds)
                 with _timed(seconds, "evaluate"):
                     last_evaluation = (env_steps, evaluate(ts.agent.actor_params, eval_keys))
                     ev = eval_summary(last_evaluation[1])
@@ -574,7 +588,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
         return {"stopped": True, "env_steps": env_steps}
 
     final = last_evaluation[1] if last_evaluation and last_evaluation[0] == env_steps else None
-    return finish(cfg, run_dir, env, ts, evaluate, eval_keys, log.rows, t0, seconds, final)
+    return finish(cfg, run_dir, env, ts, _compiled(evaluate, seconds), eval_keys, log.rows, t0, seconds, final)
 
 
 def make_functions(cfg: dict[str, Any], env) -> tuple[Any, Any, int, Any]:
