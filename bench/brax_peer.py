@@ -38,9 +38,16 @@ def install_device_put_replicated_shim() -> bool:
         return False
 
     def device_put_replicated(x, devices):
+        # Through an identity pmap over Brax's own axis name, so the arrays carry exactly the
+        # sharding (a mesh named after the pmap axis, on JAX >= 0.10) that Brax's pmapped
+        # functions return. Any other sharding makes each jit that sees both compile once per
+        # kind: with a hand-made mesh (this shim's first version) Brax's evaluator compiled at
+        # its 1st, 2nd and 3rd evaluation, about 15 s each on an H200.
+        from brax.training.agents.sac.train import _PMAP_AXIS_NAME  # "i", PPO's too
+
         devices = list(devices)
-        sharding = jax.sharding.NamedSharding(jax.sharding.Mesh(devices, ("d",)), jax.sharding.PartitionSpec("d"))
-        return jax.device_put(jax.tree.map(lambda a: jnp.stack([jnp.asarray(a)] * len(devices)), x), sharding)
+        stacked = jax.tree.map(lambda a: jnp.stack([jnp.asarray(a)] * len(devices)), x)
+        return jax.pmap(lambda t: t, axis_name=_PMAP_AXIS_NAME, devices=devices)(stacked)
 
     jax.device_put_replicated = device_put_replicated
     return True

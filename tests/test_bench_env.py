@@ -189,3 +189,17 @@ def test_update_cost_times_ours_and_brax_sac_on_the_same_batches_toy_cpu(tmp_pat
     assert result["results"]["brax_sac"]["time_ratio_to_brax_sac"] == 1.0
     with pytest.raises(SystemExit):
         update_cost.main(["--updates", "0"])
+
+
+def test_brax_shim_arrays_carry_the_sharding_brax_pmap_returns():
+    # Any other sharding makes Brax's jitted evaluator compile again when it meets pmap outputs
+    # (measured: at its 2nd and 3rd evaluation, about 15 s each on an H200).
+    import jax
+
+    from bench import brax_peer
+
+    brax_peer.install_device_put_replicated_shim()
+    replicated = jax.device_put_replicated({"w": jax.numpy.ones(3)}, jax.local_devices())
+    assert replicated["w"].shape == (jax.local_device_count(), 3)
+    through_pmap = jax.pmap(lambda t: t, axis_name="i")(replicated)
+    assert replicated["w"].sharding == through_pmap["w"].sharding
