@@ -7,8 +7,7 @@ Brax 0.14.2's training agents call `jax.device_put_replicated`, which JAX 0.10 r
 (benchmarks only, never the package) puts back a stand-in with the old meaning (stack `x` once per
 device, put the stack on those devices) before importing them; nothing else of Brax is changed.
 Reported: env steps/s of Brax's training epochs by Brax's own clock (`training/sps`, evaluation
-excluded, as our `steps_per_sec` excludes it; see `summarize`), the rate between reports too (its
-evaluator compiles again at the 2nd and 3rd evaluation: about 15 s each on an H200, 2026-12-16),
+excluded, as our `steps_per_sec` excludes it; see `summarize`), the rate between reports too,
 wall clock from the call to the end including compilation, and the final evaluation reward Brax reports. Settings are matched to
 ours where Brax has them: num_envs, batch size, gradient updates per env step, learning rate,
 discount, tau, network sizes (256-256), episode length 600; Brax's own defaults otherwise (e.g. its
