@@ -70,10 +70,9 @@ def run(args) -> dict:
     def progress(step, metrics):
         reports.append((time.time(), int(step), float(metrics.get("eval/episode_reward", float("nan")))))
         timings.append({k: float(metrics[k]) for k in BRAX_TIMINGS if k in metrics})
-        # the wall time too, so a run cut off by a timeout still gives its rate between reports
         print(f"  {args.algo} step {int(step):>10,}  eval reward {reports[-1][2]:8.1f}  "
               f"at {reports[-1][0] - start:7.1f} s", flush=True)
-        # a run cut off by a timeout still leaves its rate between the reports it made
+        # written at every report, so a run cut off by a timeout still leaves its rates
         write_json(args.json, summarize(args, reports, timings, start, shimmed, finished=False))
 
     hidden = tuple(args.hidden)

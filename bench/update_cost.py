@@ -41,16 +41,16 @@ def random_batches(key: jax.Array, updates: int, batch_size: int) -> dict:
     }
 
 
-def ours(algo: str, n_critics: int, batch_size: int, hidden: tuple[int, ...], auto_alpha: bool = False):
+def ours(algo: str, n_critics: int | None, batch_size: int, hidden: tuple[int, ...], auto_alpha: bool = False):
     """(state, run) with run(state, batches) -> state after all the updates, as training does."""
+    from retd3_jax import runner
     from retd3_jax.agents import off_policy
     from retd3_jax.agents.replay import Transition
 
-    # the parallel preset's learning rates; policy delay as train.py sets it per algorithm
-    config = off_policy.AgentConfig(algo=algo, n_critics=n_critics, batch_size=batch_size, buffer_capacity=batch_size,
-                                    hidden=hidden, critic_lr=3e-4, auto_alpha=auto_alpha,
-                                    policy_delay=1 if algo == "sac" else 2)
-    state = off_policy.init_agent(jax.random.PRNGKey(0), OBS_DIM, ACT_DIM, config)
+    # the agent train.py would build: the parallel preset's learning rates, policy delay per algorithm
+    cfg = runner.resolve_config(dict(algo=algo, n_critics=n_critics if algo == "retd3" else None,
+                                     batch_size=batch_size, hidden=list(hidden), auto_alpha=auto_alpha))
+    state = off_policy.init_agent(jax.random.PRNGKey(0), OBS_DIM, ACT_DIM, runner.train_config(cfg).agent)
 
     def run(state, batches):
         def one(state, b):
@@ -127,9 +127,9 @@ def time_learner(state, run, batches, repeats: int) -> dict:
 
 LEARNERS = {
     "retd3": lambda a: ours("retd3", a.n_critics, a.batch_size, a.hidden),
-    "td3": lambda a: ours("td3", 2, a.batch_size, a.hidden),
-    "sac": lambda a: ours("sac", 2, a.batch_size, a.hidden),
-    "sac_auto_alpha": lambda a: ours("sac", 2, a.batch_size, a.hidden, auto_alpha=True),
+    "td3": lambda a: ours("td3", None, a.batch_size, a.hidden),
+    "sac": lambda a: ours("sac", None, a.batch_size, a.hidden),
+    "sac_auto_alpha": lambda a: ours("sac", None, a.batch_size, a.hidden, auto_alpha=True),
     "brax_sac": lambda a: brax_sac(a.batch_size, a.hidden),
 }
 
