@@ -5,8 +5,9 @@
 The learner comparison of docs/benchmarks.md times whole training loops. This isolates the part in
 which they differ: `--updates` gradient updates in one `lax.scan` inside one jit, on transitions
 drawn beforehand (the same random batches for every learner; no env, no replay sampling). Ours is
-`off_policy.update`, as `training.train_chunk` calls it. Brax's is the body of its SAC
-`sgd_step` (brax.training.agents.sac.train 0.14.2: alpha, critic and actor updates through Brax's
+`off_policy.update_many`, as `training.train_chunk` calls it (and, as `retd3_per_update_cond`, the
+scan of `off_policy.update` that training ran before, a `lax.cond` in every update). Brax's is
+the body of its SAC `sgd_step` (brax.training.agents.sac.train 0.14.2: alpha, critic and actor updates through Brax's
 own `sac_losses` and `gradients.gradient_update_fn`, then the soft target update), assembled from
 Brax's public modules because `train()` keeps it local. Each function is compiled once, run once
 as warm-up, then timed `--repeats` times; reported: median ms per update and the ratio to Brax.
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import time
 from pathlib import Path
 
@@ -41,7 +43,8 @@ def random_batches(key: jax.Array, updates: int, batch_size: int) -> dict:
     }
 
 
-def ours(algo: str, n_critics: int | None, batch_size: int, hidden: tuple[int, ...], auto_alpha: bool = False):
+def ours(algo: str, n_critics: int | None, batch_size: int, hidden: tuple[int, ...], auto_alpha: bool = False,
+         per_update_cond: bool = False, unroll: int = 1):
     """(state, run) with run(state, batches) -> state after all the updates, as training does."""
     from retd3_jax import runner
     from retd3_jax.agents import off_policy
@@ -53,10 +56,9 @@ def ours(algo: str, n_critics: int | None, batch_size: int, hidden: tuple[int, .
     state = off_policy.init_agent(jax.random.PRNGKey(0), OBS_DIM, ACT_DIM, runner.train_config(cfg).agent)
 
     def run(state, batches):
-        def one(state, b):
-            return off_policy.update(state, Transition(**b))[0], None
-
-        return jax.lax.scan(one, state, batches)[0]
+        if per_update_cond:  # how training ran them before update_many: a lax.cond in every update
+            return jax.lax.scan(lambda s, b: (off_policy.update(s, Transition(**b))[0], None), state, batches)[0]
+        return off_policy.update_many(state, Transition(**batches), unroll=unroll)[0]
 
     return state, run
 
@@ -126,10 +128,11 @@ def time_learner(state, run, batches, repeats: int) -> dict:
 
 
 LEARNERS = {
-    "retd3": lambda a: ours("retd3", a.n_critics, a.batch_size, a.hidden),
-    "td3": lambda a: ours("td3", None, a.batch_size, a.hidden),
-    "sac": lambda a: ours("sac", None, a.batch_size, a.hidden),
-    "sac_auto_alpha": lambda a: ours("sac", None, a.batch_size, a.hidden, auto_alpha=True),
+    "retd3": lambda a: ours("retd3", a.n_critics, a.batch_size, a.hidden, unroll=a.unroll),
+    "retd3_per_update_cond": lambda a: ours("retd3", a.n_critics, a.batch_size, a.hidden, per_update_cond=True),
+    "td3": lambda a: ours("td3", None, a.batch_size, a.hidden, unroll=a.unroll),
+    "sac": lambda a: ours("sac", None, a.batch_size, a.hidden, unroll=a.unroll),
+    "sac_auto_alpha": lambda a: ours("sac", None, a.batch_size, a.hidden, auto_alpha=True, unroll=a.unroll),
     "brax_sac": lambda a: brax_sac(a.batch_size, a.hidden),
 }
 
@@ -141,10 +144,11 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--n-critics", type=int, default=4, help="RE-TD3's N")
     p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
+    p.add_argument("--unroll", type=int, default=1, help="lax.scan unroll of our update_many (not of Brax's)")
     p.add_argument("--learners", nargs="+", choices=sorted(LEARNERS), default=list(LEARNERS))
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
-    for name in ("batch_size", "updates", "repeats", "n_critics"):
+    for name in ("batch_size", "updates", "repeats", "n_critics", "unroll"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be positive")
     args.hidden = tuple(args.hidden)
@@ -161,6 +165,7 @@ def main(argv: list[str] | None = None) -> dict:
         for r in results.values():
             r["time_ratio_to_brax_sac"] = r["ms_per_update"] / results["brax_sac"]["ms_per_update"]
     out = {"batch_size": args.batch_size, "updates": args.updates, "repeats": args.repeats, "n_critics": args.n_critics,
+           "unroll": args.unroll, "xla_flags": os.environ.get("XLA_FLAGS", ""),
            "hidden": list(args.hidden), "device": str(jax.devices()[0].device_kind), "jax": jax.__version__,
            "results": results}
     write_json(args.json, out)

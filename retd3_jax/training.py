@@ -40,7 +40,7 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from retd3_jax.agents import replay
-from retd3_jax.agents.off_policy import AgentConfig, AgentState, act_deterministic, explore, init_agent, update
+from retd3_jax.agents.off_policy import AgentConfig, AgentState, act_deterministic, explore, init_agent, update_many
 from retd3_jax.agents.replay import ReplayBuffer, Transition
 from retd3_jax.envs.wrappers import terminated
 
@@ -131,10 +131,9 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
         return tuple(jax.random.fold_in(k, index) for k in keys)
 
     def learn(agent: AgentState, buffer: ReplayBuffer, key: jax.Array):
-        def one_update(agent, key):
-            return update(agent, replay.sample(buffer, key, local_batch), axis_name=axis_name)
-
-        agent, m = jax.lax.scan(one_update, agent, jax.random.split(key, config.updates_per_step))
+        keys = jax.random.split(key, config.updates_per_step)
+        batches = jax.vmap(lambda k: replay.sample(buffer, k, local_batch))(keys)
+        agent, m = update_many(agent, batches, axis_name=axis_name)
         return agent, {
             "updates": jnp.float32(config.updates_per_step),
             "actor_updates": jnp.sum(m["actor_updated"]),

@@ -404,6 +404,25 @@ def test_policy_delay_gates_actor_and_target_updates():
     assert pattern == [False, False, True, False, False, True]
 
 
+@pytest.mark.parametrize("algo, n, count", [("retd3", 4, 6), ("retd3", 4, 5), ("sac", 2, 4)])
+def test_update_many_equals_one_update_after_another(algo, n, count):
+    """The grouped, cond-free path (6 updates, delay 3; SAC 4, delay 2) and the fallback (5) match `update`."""
+    state = make_state(n_critics=n, **UPDATE_CONFIG) if algo == "retd3" else make_state(
+        n_critics=n, algo="sac", policy_delay=2, auto_alpha=True, tau=0.1)
+    batches = [make_batch(20 + i) for i in range(count)]
+    expected, expected_metrics = state, []
+    for b in batches:
+        expected, m = _jit_update(expected, b)
+        expected_metrics.append(m)
+    stacked = jax.tree.map(lambda *x: np.stack(x), *batches)
+    got, metrics = jax.jit(off_policy.update_many)(state, stacked)
+    tree_allclose(got, expected, rtol=1e-5, atol=1e-6)
+    assert int(got.step) == count
+    for k in expected_metrics[0]:
+        np.testing.assert_allclose(metrics[k], [float(m[k]) for m in expected_metrics], rtol=1e-5, atol=1e-6, err_msg=k)
+    assert np.sum(metrics["actor_updated"]) == count // state.config.policy_delay
+
+
 def test_critic_loss_decreases_on_fixed_batch():
     state = make_state(**UPDATE_CONFIG)
     # All terminal, so y = r: a fixed regression target whatever the target nets and noise do.

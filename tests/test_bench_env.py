@@ -182,8 +182,8 @@ def test_update_cost_times_ours_and_brax_sac_on_the_same_batches_toy_cpu(tmp_pat
 
     out = tmp_path / "update_cost.json"
     result = update_cost.main(["--batch-size", "16", "--updates", "2", "--repeats", "2", "--hidden", "8", "8",
-                               "--learners", "retd3", "sac", "brax_sac", "--json", str(out)])
-    assert json.loads(out.read_text())["results"].keys() == {"retd3", "sac", "brax_sac"}
+                               "--learners", "retd3", "retd3_per_update_cond", "sac", "brax_sac", "--json", str(out)])
+    assert json.loads(out.read_text())["results"].keys() == {"retd3", "retd3_per_update_cond", "sac", "brax_sac"}
     for r in result["results"].values():
         assert r["finite"] and len(r["times_s"]) == 2 and _positive(r["ms_per_update"])
     assert result["results"]["brax_sac"]["time_ratio_to_brax_sac"] == 1.0

@@ -59,8 +59,9 @@ def runs(tmp_path_factory):
 def test_one_device_keeps_the_plain_path_and_both_keep_real_branches(runs):
     assert int(runs[1]["n_shard_map"]) == 0
     assert int(runs[2]["n_shard_map"]) == 1
-    # learning has started?  actor update due?  Still real conds under shard_map and the seed vmap.
-    assert int(runs[1]["n_cond"]) == int(runs[2]["n_cond"]) == 2
+    # "Has learning started?" is still a real cond under shard_map and the seed vmap. (The actor's
+    # turn needs none: 2 updates per env step, policy delay 2, so update_many groups them.)
+    assert int(runs[1]["n_cond"]) == int(runs[2]["n_cond"]) == 1
 
 
 def test_state_is_global_with_one_device_shapes_and_the_same_initial_values(runs):

@@ -1,3 +1,5 @@
+import dataclasses
+
 import jax
 import jax.numpy as jnp
 import numpy as np
@@ -151,14 +153,20 @@ def test_multi_seed_vmapped_run_matches_single_seed(run):
 
 
 
-def test_multi_seed_keeps_real_branches():
-    """vmap turns a cond with a per-seed predicate into 'compute both, select': the shared counters avoid it."""
-    init, train_chunk = make_pure_train_fns(POINT_MASS, CONFIG)
+@pytest.mark.parametrize("updates_per_step, conds", [(2, 1), (1, 2)])
+def test_multi_seed_keeps_real_branches(updates_per_step, conds):
+    """vmap turns a cond with a per-seed predicate into 'compute both, select': the shared counters avoid it.
+
+    Conds: 'has learning started?', and 'is the actor update due?' unless the updates per env
+    step are a multiple of the policy delay (2), when update_many needs no cond for it.
+    """
+    config = dataclasses.replace(CONFIG, updates_per_step=updates_per_step)
+    init, train_chunk = make_pure_train_fns(POINT_MASS, config)
     keys = jnp.stack([jax.random.PRNGKey(0), jax.random.PRNGKey(1)])
     single = count_primitive(jax.make_jaxpr(train_chunk)(jax.eval_shape(init, keys[0])).jaxpr, "cond")
-    multi_init, multi_chunk = make_multi_seed(POINT_MASS, CONFIG)
+    multi_init, multi_chunk = make_multi_seed(POINT_MASS, config)
     multi = count_primitive(jax.make_jaxpr(multi_chunk)(jax.eval_shape(multi_init, keys)).jaxpr, "cond")
-    assert single == multi == 2  # learning has started?  actor update due?
+    assert single == multi == conds
 
 
 def test_one_seed_runs_unvmapped_and_matches_the_single_seed_run(run):
@@ -167,7 +175,7 @@ def test_one_seed_runs_unvmapped_and_matches_the_single_seed_run(run):
     init, train_chunk = make_multi_seed(POINT_MASS, CONFIG)
     keys = jax.random.PRNGKey(0)[None]
     jaxpr = jax.make_jaxpr(train_chunk)(jax.eval_shape(init, keys)).jaxpr
-    assert count_primitive(jaxpr, "cond") == 2
+    assert count_primitive(jaxpr, "cond") == 1
     ts = init(keys)
     assert ts.buffer.obs.shape == (1, CONFIG.agent.buffer_capacity, 4) and ts.env_steps.shape == (1,)
     for _ in range(SNAPSHOT_CHUNK):

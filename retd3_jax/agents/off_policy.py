@@ -211,8 +211,8 @@ def update(
 
     Metrics: critic_loss (the optimised sum over critics), actor_loss (0 on
     steps without an actor update), actor_updated (1.0 / 0.0, to average
-    actor_loss exactly), q_mean (over critics and batch, before the step) and
-    target_mean.
+    actor_loss exactly), q_mean (over critics and batch, before the step),
+    target_mean and alpha (after the step).
 
     Data parallel: with `axis_name` (a shard_map or vmap axis), `batch` is this device's share
     of the batch, and the critic and actor gradients and the metrics are averaged over the axis
@@ -221,14 +221,68 @@ def update(
     then all draw the same critic pair, and the same target smoothing noise, which is harmless
     because each device applies it to different transitions.
     """
+    state, actor_key, metrics = critic_update(state, batch, axis_name)
+    actor_due = state.step % state.config.policy_delay == 0
+    state, actor_loss = jax.lax.cond(
+        actor_due,
+        lambda s: actor_update(s, batch, actor_key, axis_name),
+        lambda s: (s, jnp.zeros((), jnp.float32)),
+        state,
+    )
+    return state, dict(metrics, actor_loss=actor_loss, actor_updated=actor_due.astype(jnp.float32),
+                       alpha=jnp.exp(state.log_alpha))
+
+
+def update_many(
+    state: AgentState, batches: Transition, axis_name: Any = None, unroll: int = 1
+) -> tuple[AgentState, dict[str, jax.Array]]:
+    """`update` on each of batches[0], batches[1], ... in turn; metrics stacked along that axis.
+
+    Equal to a `lax.scan` of `update`, but when the count is a multiple of `policy_delay` and
+    `state.step` is too (always so in training, whose step advances by that count), it scans
+    groups of policy_delay critic updates followed by the actor's, with no per-update `lax.cond`:
+    on a GPU every cond waits for its predicate to reach the host, and at our batch sizes these
+    waits cost more than the arithmetic. `unroll` is the scan's (a speed/compile-time trade).
+    """
+    cfg = state.config
+    count = batches.reward.shape[0]
+    if count % cfg.policy_delay:
+        return jax.lax.scan(lambda s, b: update(s, b, axis_name), state, batches, unroll=unroll)
+
+    def critic_only(state, batch):
+        state, actor_key, metrics = critic_update(state, batch, axis_name)
+        return state, (actor_key, metrics)
+
+    def group(state, group_batches):
+        state, (actor_keys, metrics) = jax.lax.scan(critic_only, state, group_batches)
+        alpha_before = jnp.exp(state.log_alpha)
+        last = jax.tree.map(lambda x: x[-1], group_batches)
+        state, actor_loss = actor_update(state, last, actor_keys[-1], axis_name)
+        on_last = jnp.arange(cfg.policy_delay) == cfg.policy_delay - 1
+        metrics = dict(
+            metrics,
+            actor_loss=jnp.where(on_last, actor_loss, 0.0),
+            actor_updated=on_last.astype(jnp.float32),
+            alpha=jnp.where(on_last, jnp.exp(state.log_alpha), alpha_before),
+        )
+        return state, metrics
+
+    grouped = jax.tree.map(lambda x: x.reshape(count // cfg.policy_delay, cfg.policy_delay, *x.shape[1:]), batches)
+    state, metrics = jax.lax.scan(group, state, grouped, unroll=unroll)
+    return state, jax.tree.map(lambda x: x.reshape(count, *x.shape[2:]), metrics)
+
+
+def critic_update(
+    state: AgentState, batch: Transition, axis_name: Any = None
+) -> tuple[AgentState, jax.Array, dict[str, jax.Array]]:
+    """Every critic regresses on the algorithm's y: (state, the actor's key for this update, metrics)."""
     cfg = state.config
     nets = make_networks(cfg, state.act_dim)
-    algo = ALGORITHMS[cfg.algo]
-    actor_tx, critic_tx, alpha_tx = _optimizers(cfg)
+    _, critic_tx, _ = _optimizers(cfg)
     rng, target_key, actor_key = jax.random.split(state.rng, 3)
 
     # Built from the target networks outside the loss, so y is a constant for the critic gradient.
-    y = algo.target(nets, state, batch, target_key)
+    y = ALGORITHMS[cfg.algo].target(nets, state, batch, target_key)
 
     def critic_loss_fn(params):
         q = nets.critics.apply(params, batch.obs, batch.action)  # (N, B)
@@ -248,44 +302,39 @@ def update(
         step=state.step + 1,
         rng=rng,
     )
-
-    # As in TD3, the actor sees the freshly updated critics.
-    def actor_and_targets(state):
-        if axis_name is None:
-            loss, grads = jax.value_and_grad(algo.actor_loss)(state.actor_params, nets, state, batch, actor_key)
-        else:
-            params = _local_params(state.actor_params, batch, axis_name)
-            loss, grads = jax.value_and_grad(algo.actor_loss)(params, nets, state, batch, actor_key)
-            grads, loss = jax.lax.pmean((grads, loss), axis_name)
-        updates, actor_opt_state = actor_tx.update(grads, state.actor_opt_state, state.actor_params)
-        actor_params = optax.apply_updates(state.actor_params, updates)
-        if cfg.auto_alpha:
-            state = _temperature_step(state, nets, actor_params, batch, actor_key, alpha_tx, axis_name)
-        return state.replace(
-            actor_params=actor_params,
-            actor_opt_state=actor_opt_state,
-            target_actor_params=optax.incremental_update(actor_params, state.target_actor_params, cfg.tau),
-            target_critic_params=optax.incremental_update(
-                state.critic_params, state.target_critic_params, cfg.tau
-            ),
-        ), loss
-
-    def critics_only(state):
-        return state, jnp.zeros((), jnp.float32)
-
-    actor_due = state.step % cfg.policy_delay == 0
-    state, actor_loss = jax.lax.cond(actor_due, actor_and_targets, critics_only, state)
-    metrics = {
-        "critic_loss": critic_loss,
-        "actor_loss": actor_loss,
-        "actor_updated": actor_due.astype(jnp.float32),
-        "q_mean": jnp.mean(q),
-        "target_mean": jnp.mean(y),
-        "alpha": jnp.exp(state.log_alpha),
-    }
+    q_mean, target_mean = jnp.mean(q), jnp.mean(y)
     if axis_name is not None:
-        metrics["q_mean"], metrics["target_mean"] = jax.lax.pmean((metrics["q_mean"], metrics["target_mean"]), axis_name)
-    return state, metrics
+        q_mean, target_mean = jax.lax.pmean((q_mean, target_mean), axis_name)
+    return state, actor_key, {"critic_loss": critic_loss, "q_mean": q_mean, "target_mean": target_mean}
+
+
+def actor_update(
+    state: AgentState, batch: Transition, key: jax.Array, axis_name: Any = None
+) -> tuple[AgentState, jax.Array]:
+    """The actor step (and SAC's temperature step), then the soft update of all targets: (state, actor loss).
+
+    As in TD3, the actor sees the freshly updated critics.
+    """
+    cfg = state.config
+    nets = make_networks(cfg, state.act_dim)
+    actor_tx, _, alpha_tx = _optimizers(cfg)
+    actor_loss_fn = ALGORITHMS[cfg.algo].actor_loss
+    if axis_name is None:
+        loss, grads = jax.value_and_grad(actor_loss_fn)(state.actor_params, nets, state, batch, key)
+    else:
+        params = _local_params(state.actor_params, batch, axis_name)
+        loss, grads = jax.value_and_grad(actor_loss_fn)(params, nets, state, batch, key)
+        grads, loss = jax.lax.pmean((grads, loss), axis_name)
+    updates, actor_opt_state = actor_tx.update(grads, state.actor_opt_state, state.actor_params)
+    actor_params = optax.apply_updates(state.actor_params, updates)
+    if cfg.auto_alpha:
+        state = _temperature_step(state, nets, actor_params, batch, key, alpha_tx, axis_name)
+    return state.replace(
+        actor_params=actor_params,
+        actor_opt_state=actor_opt_state,
+        target_actor_params=optax.incremental_update(actor_params, state.target_actor_params, cfg.tau),
+        target_critic_params=optax.incremental_update(state.critic_params, state.target_critic_params, cfg.tau),
+    ), loss
 
 
 def _temperature_step(state, nets, actor_params, batch, key, alpha_tx, axis_name):
