@@ -132,7 +132,8 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
 
     def learn(agent: AgentState, buffer: ReplayBuffer, key: jax.Array):
         keys = jax.random.split(key, config.updates_per_step)
-        batches = jax.vmap(lambda k: replay.sample(buffer, k, local_batch))(keys)
+        with jax.named_scope("replay_sample"):
+            batches = jax.vmap(lambda k: replay.sample(buffer, k, local_batch))(keys)
         agent, m = update_many(agent, batches, axis_name=axis_name)
         return agent, {
             "updates": jnp.float32(config.updates_per_step),
@@ -151,38 +152,42 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
         rng, noise_key, uniform_key, learn_key = jax.random.split(ts.rng, 4)
         noise_key, uniform_key, learn_key = device_keys(noise_key, uniform_key, learn_key)
         obs = ts.env_state.obs
-        policy_action = explore(acfg, ts.agent.actor_params, obs, noise_key)
-        uniform = jax.random.uniform(uniform_key, policy_action.shape, policy_action.dtype, -1.0, 1.0)
-        action = jnp.where(ts.env_steps < config.learning_starts, uniform, policy_action)
+        # The named scopes label the GPU kernels of each phase in a profile (bench/profile_chunk.py).
+        with jax.named_scope("act"):
+            policy_action = explore(acfg, ts.agent.actor_params, obs, noise_key)
+            uniform = jax.random.uniform(uniform_key, policy_action.shape, policy_action.dtype, -1.0, 1.0)
+            action = jnp.where(ts.env_steps < config.learning_starts, uniform, policy_action)
 
-        env_state = env.step(ts.env_state, action)
-        buffer = replay.insert(
-            ts.buffer,
-            Transition(
-                obs=obs,
-                action=action,
-                reward=env_state.reward,
-                next_obs=env_state.info["final_obs"],
-                terminated=terminated(env_state),
-            ),
-        )
+        with jax.named_scope("env_step"):
+            env_state = env.step(ts.env_state, action)
+        with jax.named_scope("replay_insert"):
+            buffer = replay.insert(
+                ts.buffer,
+                Transition(
+                    obs=obs,
+                    action=action,
+                    reward=env_state.reward,
+                    next_obs=env_state.info["final_obs"],
+                    terminated=terminated(env_state),
+                ),
+            )
         env_steps = ts.env_steps + config.num_envs
 
         # The buffer-size test matters after resuming from a checkpoint saved without the buffer:
         # learning pauses until the buffer holds learn_from transitions again.
         ready = (env_steps >= learn_from) & (buffer.size >= local_learn_from)
-        agent, learn_sums = jax.lax.cond(ready, learn, no_learning, ts.agent, buffer, learn_key)
+        with jax.named_scope("learn"):
+            agent, learn_sums = jax.lax.cond(ready, learn, no_learning, ts.agent, buffer, learn_key)
 
         # Sums and counts, not means, so the chunk averages are exact. Brax's episode_metrics
         # hold each episode's running sums; where episode_done they are that episode's totals.
         ended = env_state.info["episode_done"]
-        sums = {
-            "reward": jnp.sum(env_state.reward),
-            "episodes": jnp.sum(ended),
-            **{f"episode/{k}": jnp.sum(jnp.where(ended, v, 0.0)) for k, v in env_state.info["episode_metrics"].items()},
-            **{f"step/{k}": jnp.mean(v) for k, v in env_state.metrics.items()},
-            **learn_sums,
-        }
+        with jax.named_scope("metrics"):
+            episode_sums = {f"episode/{k}": jnp.sum(jnp.where(ended, v, 0.0))
+                            for k, v in env_state.info["episode_metrics"].items()}
+            step_means = {f"step/{k}": jnp.mean(v) for k, v in env_state.metrics.items()}
+            sums = {"reward": jnp.sum(env_state.reward), "episodes": jnp.sum(ended),
+                    **episode_sums, **step_means, **learn_sums}
         return TrainState(agent, buffer, env_state, env_steps, rng), sums
 
     def train_chunk(ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:

@@ -250,14 +250,16 @@ def update_many(
         return jax.lax.scan(lambda s, b: update(s, b, axis_name), state, batches, unroll=unroll)
 
     def critic_only(state, batch):
-        state, actor_key, metrics = critic_update(state, batch, axis_name)
+        with jax.named_scope("critic_update"):
+            state, actor_key, metrics = critic_update(state, batch, axis_name)
         return state, (actor_key, metrics)
 
     def group(state, group_batches):
         state, (actor_keys, metrics) = jax.lax.scan(critic_only, state, group_batches)
         alpha_before = jnp.exp(state.log_alpha)
         last = jax.tree.map(lambda x: x[-1], group_batches)
-        state, actor_loss = actor_update(state, last, actor_keys[-1], axis_name)
+        with jax.named_scope("actor_update"):
+            state, actor_loss = actor_update(state, last, actor_keys[-1], axis_name)
         on_last = jnp.arange(cfg.policy_delay) == cfg.policy_delay - 1
         metrics = dict(
             metrics,

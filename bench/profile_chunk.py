@@ -1,0 +1,150 @@
+"""Where the time of one training chunk goes: device kernel time per phase, and the idle gaps.
+
+    python -m bench.profile_chunk --algo retd3 --num-envs 4096 --json OUT.json
+
+Builds `train.py`'s jitted init and training chunk for the default parallel preset, runs chunks
+until learning has started (the first also compiles), then records one more chunk with
+`jax.profiler` and reads the Perfetto trace it writes. Each device kernel is put in the phase
+whose `jax.named_scope` (see `training.py`: act, env_step, replay_insert, replay_sample,
+critic_update, actor_update, learn, metrics) appears in its trace entry, the innermost first;
+kernels with none are "other". Reported: the chunk's wall time, kernel time per phase, the
+kernel count, how much of the wall time the device was busy, and the costliest kernels.
+Runs on the CPU at toy size in the tests, where "device kernels" are XLA's CPU thunks, if the
+trace has them at all; the numbers mean something only on the GPU.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import gzip
+import json
+import re
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+
+from bench.common import write_json
+from retd3_jax import envs, runner
+
+# Innermost first: a kernel of critic_update also carries "learn" in its name stack.
+PHASES = ("critic_update", "actor_update", "replay_sample", "learn", "env_step", "replay_insert", "act", "metrics")
+
+
+def device_events(trace: dict) -> list[dict]:
+    """The complete ('X') events of the device processes (GPU streams; on the CPU, XLA's host ones)."""
+    events = trace["traceEvents"] if isinstance(trace, dict) else trace
+    names = {e["pid"]: e.get("args", {}).get("name", "") for e in events
+             if e.get("ph") == "M" and e.get("name") == "process_name"}
+    device_pids = {pid for pid, name in names.items() if "/device:" in name and "CPU" not in name.upper()[:12]}
+    if not device_pids:  # CPU backend: XLA's thunks run in the host process
+        device_pids = {pid for pid, name in names.items() if "/host:CPU" in name}
+    return [e for e in events if e.get("ph") == "X" and e.get("pid") in device_pids and "dur" in e
+            and not e.get("name", "").startswith("$")]  # "$file:line fn" are Python frames
+
+
+def hlo_op_names(hlo_text: str) -> dict[str, str]:
+    """{instruction name: its op_name metadata, the JAX name stack} from compiled HLO text."""
+    return {m.group(1): m.group(2) for m in re.finditer(r'%?([\w.\-]+) = [^\n]*?metadata=\{[^}]*?op_name="([^"]*)"', hlo_text)}
+
+
+def phase_of(event: dict, op_names: dict[str, str]) -> str:
+    """The event's phase, from its own name and arguments or else from its HLO instruction's name stack."""
+    args = event.get("args", {})
+    text = event.get("name", "") + " " + json.dumps(args)
+    for key in ("hlo_op", "name", "long_name"):
+        if isinstance(args.get(key), str):
+            text += " " + op_names.get(args[key].split(" ")[0].lstrip("%"), "")
+    text += " " + op_names.get(event.get("name", ""), "")
+    return next((p for p in PHASES if p in text), "other")
+
+
+def busy_time(events: list[dict]) -> float:
+    """Length of the union of the events' intervals (us): time when at least one kernel ran."""
+    total, end = 0.0, float("-inf")
+    for start, stop in sorted((e["ts"], e["ts"] + e["dur"]) for e in events):
+        if start > end:
+            total += stop - start
+            end = stop
+        elif stop > end:
+            total += stop - end
+            end = stop
+    return total
+
+
+def summarise(events: list[dict], wall_s: float, op_names: dict[str, str], top: int = 25) -> dict:
+    by_phase = collections.defaultdict(lambda: [0.0, 0])
+    by_name = collections.defaultdict(lambda: [0.0, 0, ""])
+    for e in events:
+        phase = phase_of(e, op_names)
+        by_phase[phase][0] += e["dur"]
+        by_phase[phase][1] += 1
+        entry = by_name[e["name"]]
+        entry[0] += e["dur"]
+        entry[1] += 1
+        entry[2] = phase
+    kernel_s = sum(v[0] for v in by_phase.values()) / 1e6
+    return {
+        "wall_s": wall_s,
+        "kernel_s": kernel_s,
+        "kernels": len(events),
+        "busy_s": busy_time(events) / 1e6,
+        "busy_fraction": busy_time(events) / 1e6 / wall_s if wall_s else None,
+        "phases": {p: {"kernel_s": t / 1e6, "kernels": n, "share": t / 1e6 / kernel_s if kernel_s else None}
+                   for p, (t, n) in sorted(by_phase.items(), key=lambda kv: -kv[1][0])},
+        "top_kernels": [{"name": name, "total_ms": t / 1e3, "count": n, "phase": phase}
+                        for name, (t, n, phase) in sorted(by_name.items(), key=lambda kv: -kv[1][0])[:top]],
+        "example_args": [e.get("args", {}) for e in events[:3]],
+    }
+
+
+def main(argv: list[str] | None = None) -> dict:
+    p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--algo", default="retd3")
+    p.add_argument("--num-envs", type=int, default=4096)
+    p.add_argument("--buffer-size", type=int, default=None, help="smaller for toy runs")
+    p.add_argument("--steps-per-chunk", type=int, default=None, help="default: the preset's")
+    p.add_argument("--json", type=Path, default=None)
+    args = p.parse_args(argv)
+    if args.num_envs < 1:
+        p.error("--num-envs must be positive")
+    overrides = dict(algo=args.algo, num_envs=args.num_envs, seeds=[0], progress=False)
+    if args.buffer_size:
+        overrides["buffer_size"] = args.buffer_size
+    if args.steps_per_chunk:
+        overrides["steps_per_chunk"] = args.steps_per_chunk
+    cfg = runner.resolve_config(overrides)
+    init, chunk, per_chunk, _ = runner.make_functions(cfg, envs.make("LaikagoWalk", **cfg["env"]))
+    keys, _ = runner.seed_keys(cfg["seeds"])
+    ts = init(keys)
+    compiled = chunk.lower(ts).compile()
+    op_names = hlo_op_names(compiled.as_text())
+    chunks_before = 1 + -(-max(cfg["learning_starts"], cfg["batch_size"]) // per_chunk)
+    for _ in range(chunks_before):  # warm up, and fill the buffer until every step learns
+        ts, metrics = compiled(ts)
+    jax.block_until_ready(ts)
+    with tempfile.TemporaryDirectory() as trace_dir:
+        with jax.profiler.trace(trace_dir, create_perfetto_trace=True):
+            start = time.perf_counter()
+            ts, metrics = compiled(ts)
+            jax.block_until_ready((ts, metrics))
+            wall_s = time.perf_counter() - start
+        trace_file = next(Path(trace_dir).rglob("perfetto_trace.json.gz"))
+        with gzip.open(trace_file) as f:
+            events = device_events(json.load(f))
+    out = {"algo": cfg["algo"], "num_envs": cfg["num_envs"], "batch_size": cfg["batch_size"],
+           "updates_per_step": cfg["updates_per_step"], "steps_per_chunk": per_chunk // cfg["num_envs"],
+           "updates_in_chunk": float(metrics["updates"][0]),
+           "device": str(jax.devices()[0].device_kind), "jax": jax.__version__, **summarise(events, wall_s, op_names)}
+    print(f"{out['algo']} {out['num_envs']} envs: chunk {wall_s * 1e3:.1f} ms, {out['kernels']} kernels, "
+          f"busy {out['busy_s'] * 1e3:.1f} ms")
+    for phase, v in out["phases"].items():
+        print(f"  {phase:>14}: {v['kernel_s'] * 1e3:9.2f} ms in {v['kernels']:6d} kernels")
+    write_json(args.json, out)
+    return out
+
+
+if __name__ == "__main__":
+    main()
