@@ -118,6 +118,9 @@ def parser() -> argparse.ArgumentParser:
                    help="export every seed's policy at every evaluation to RUN_DIR/snapshots/")
     p.add_argument("--compile-cache", default=str(DEFAULT_COMPILE_CACHE), metavar="DIR",
                    help=f"persistent XLA compilation cache; 'none' to compile afresh (default {DEFAULT_COMPILE_CACHE})")
+    p.add_argument("--fast-compile", action="store_true",
+                   help="compile about 10 s faster on a GPU (no Triton GEMM autotuning) and train about 7%% slower: "
+                        "for short runs (docs/benchmarks.md)")
     p.add_argument("--no-progress", dest="progress", action="store_false", default=None, help="no progress bar")
     return p
 
@@ -187,7 +190,7 @@ def _batch_of(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    overrides = {k: v for k, v in vars(args).items() if k not in ("logdir", "run_name", "resume", "compile_cache")}
+    overrides = {k: v for k, v in vars(args).items() if k not in ("logdir", "run_name", "resume", "compile_cache", "fast_compile")}
     use_compile_cache(args.compile_cache)
     avoid_cpu_deadlock(_batch_of(args))
 
@@ -206,7 +209,7 @@ def main(argv: list[str] | None = None) -> int:
         return 2
     print(f"run directory: {run_dir}")
     try:
-        summary = runner.run(cfg, run_dir, resume=args.resume is not None)
+        summary = runner.run(cfg, run_dir, resume=args.resume is not None, fast_compile=args.fast_compile)
     except runner.RunError as e:
         print(f"train.py: error: {e}", file=sys.stderr)
         return 2

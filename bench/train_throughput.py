@@ -45,7 +45,7 @@ def single(args) -> dict:
     cfg = runner.resolve_config(overrides)
     run_dir = Path(tempfile.mkdtemp()) / "run"
     start = time.time()
-    summary = runner.run(cfg, run_dir)
+    summary = runner.run(cfg, run_dir, fast_compile=args.fast_compile)
     with (run_dir / "metrics.csv").open() as f:
         rows = list(csv.DictReader(f))
     seed0 = [r for r in rows if r["seed"] == str(args.seeds[0])]
@@ -66,7 +66,7 @@ def single(args) -> dict:
         "walking_at_env_steps": int(walking[0]["env_steps"]) if walking else None,
         "walking_at_wall_s": float(walking[0]["wall_time"]) if walking else None,
         "peak_device_memory_gb": stats.get("peak_bytes_in_use", 0) / 2**30 if stats else None,
-        "device": str(jax.devices()[0].device_kind), "jax": jax.__version__,
+        "device": str(jax.devices()[0].device_kind), "jax": jax.__version__, "fast_compile": args.fast_compile,
         "eval_curve": [(int(r["env_steps"]), float(r["eval_return"]), float(r["wall_time"]))
                        for r in seed0 if r.get("eval_return") not in ("", None)],
     }
@@ -85,6 +85,7 @@ def main() -> None:
     p.add_argument("--buffer-size", type=int, default=None)
     p.add_argument("--episode-length", type=int, default=None, help="shorter episodes for toy runs")
     p.add_argument("--hidden", type=int, nargs="+", default=None)
+    p.add_argument("--fast-compile", action="store_true", help="train.py --fast-compile")
     p.add_argument("--json", default=None)
     p.add_argument("--single", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -132,6 +133,8 @@ def _child_argv(n: int, args) -> list[str]:
         cmd += ["--episode-length", str(args.episode_length)]
     if args.hidden:
         cmd += ["--hidden", *map(str, args.hidden)]
+    if args.fast_compile:
+        cmd += ["--fast-compile"]
     return cmd
 
 

@@ -476,10 +476,16 @@ def reward_curve_png(rows: list[dict[str, Any]], path: Path, title: str) -> None
 # ------------------------------------------------------------------------------------------------
 
 
-def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, Any]:
+# Measured on an H100 (docs/benchmarks.md, "Compile options"): the training chunk compiles in
+# about 10 s less without XLA's Triton GEMM autotuning, and then trains about 7 % slower.
+FAST_COMPILE_OPTIONS = {"xla_gpu_enable_triton_gemm": False}
+
+
+def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: bool = False) -> dict[str, Any]:
     """Train (or continue) the run in `run_dir`; returns the summary.
 
     Wall-clock figures count from this call, so they include building the env and compiling.
+    `fast_compile` compiles with FAST_COMPILE_OPTIONS (for short runs; the maths is the same).
     """
     launch = time.time()
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -512,12 +518,14 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False) -> dict[str, A
         sharded = jax.device_count() > 1
         shapes = jax.block_until_ready(init(keys)) if sharded else jax.eval_shape(init, keys)
         lowered_chunk = train_chunk.lower(shapes)
-        init_compiling = None if sharded else pool.submit(lambda: init.lower(keys).compile())
-        evaluate = pool.submit(lambda: evaluate.lower(shapes.agent.actor_params, eval_keys).compile())
-        train_chunk = lowered_chunk.compile()
+        options = FAST_COMPILE_OPTIONS if fast_compile else None
+        init_compiling = None if sharded else pool.submit(lambda: init.lower(keys).compile(options))
+        evaluate = pool.submit(lambda: evaluate.lower(shapes.agent.actor_params, eval_keys).compile(options))
+        train_chunk = lowered_chunk.compile(options)
         init = init_compiling.result() if init_compiling else init
     pool.shutdown(wait=False)
-    print(f"compiled init and the training chunk in {seconds['compile']:.1f} s (the evaluation compiles on meanwhile)")
+    print(f"compiled init and the training chunk in {seconds['compile']:.1f} s{' (--fast-compile)' if fast_compile else ''} "
+          "(the evaluation compiles on meanwhile)")
     with _timed(seconds, "init"):  # a resume's restore included
         ts = shapes if sharded else jax.block_until_ready(init(keys))  # sharded: init already ran
         if resume:

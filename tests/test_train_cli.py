@@ -146,10 +146,12 @@ def test_a_run_writes_every_artefact(finished_run):
 
 @pytest.mark.parametrize("algo, columns", [("sac", ["alpha"]), ("ddpg", []),
                                            ("ppo", ["entropy", "approx_kl", "policy_std"])])
-def test_every_baseline_trains_end_to_end_through_train_py(algo, columns, tmp_path):
-    rc = train.main(SMALL + ["--algo", algo, "--total-steps", "512", "--eval-every", "256", "--checkpoint-every", "512",
-                             "--ppo-unroll-length", "16", "--logdir", str(tmp_path), "--run-name", algo])
+def test_every_baseline_trains_end_to_end_through_train_py(algo, columns, tmp_path, capsys):
+    fast = ["--fast-compile"] if algo == "ddpg" else []  # its compiler options reach XLA (CPU ignores them)
+    rc = train.main(SMALL + fast + ["--algo", algo, "--total-steps", "512", "--eval-every", "256", "--checkpoint-every",
+                                    "512", "--ppo-unroll-length", "16", "--logdir", str(tmp_path), "--run-name", algo])
     assert rc == 0
+    assert ("(--fast-compile)" in capsys.readouterr().out) == bool(fast)
     run = tmp_path / algo
     with (run / "metrics.csv").open() as f:
         rows = list(csv.DictReader(f))
