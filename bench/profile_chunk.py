@@ -46,8 +46,13 @@ def device_events(trace: dict) -> list[dict]:
 
 
 def hlo_op_names(hlo_text: str) -> dict[str, str]:
-    """{instruction name: its op_name metadata, the JAX name stack} from compiled HLO text."""
-    return {m.group(1): m.group(2) for m in re.finditer(r'%?([\w.\-]+) = [^\n]*?metadata=\{[^}]*?op_name="([^"]*)"', hlo_text)}
+    """{instruction name: its op_name metadata, the JAX name stack} from compiled HLO text.
+
+    Each name is also keyed as GPU kernels spell it, dots as underscores ("loop_fusion.3" runs as
+    the kernel "loop_fusion_3").
+    """
+    names = {m.group(1): m.group(2) for m in re.finditer(r'%?([\w.\-]+) = [^\n]*?metadata=\{[^}]*?op_name="([^"]*)"', hlo_text)}
+    return {**{k.replace(".", "_"): v for k, v in names.items()}, **names}
 
 
 def phase_of(event: dict, op_names: dict[str, str]) -> str:

@@ -203,3 +203,31 @@ def test_brax_shim_arrays_carry_the_sharding_brax_pmap_returns():
     assert replicated["w"].shape == (jax.local_device_count(), 3)
     through_pmap = jax.pmap(lambda t: t, axis_name="i")(replicated)
     assert replicated["w"].sharding == through_pmap["w"].sharding
+
+
+def test_profile_chunk_puts_kernels_in_their_named_phases_toy_cpu(tmp_path):
+    from bench import profile_chunk
+
+    out = tmp_path / "profile.json"
+    result = profile_chunk.main(["--num-envs", "8", "--buffer-size", "2000", "--steps-per-chunk", "4", "--json", str(out)])
+    assert json.loads(out.read_text())["kernels"] == result["kernels"] > 0
+    assert result["updates_in_chunk"] == 4 * result["updates_per_step"]  # the traced chunk learned at every step
+    # On the CPU the trace has XLA's thunks; the env's and the learner's carry their scopes' names.
+    assert result["phases"]["env_step"]["kernel_s"] > 0 and result["phases"]["learn"]["kernel_s"] > 0
+    assert 0 < result["busy_s"] and _positive(result["wall_s"])
+    with pytest.raises(SystemExit):
+        profile_chunk.main(["--num-envs", "0"])
+
+
+def test_profile_phase_of_a_kernel_comes_from_its_hlo_name_stack():
+    from bench.profile_chunk import busy_time, hlo_op_names, phase_of
+
+    hlo = ('  %loop_fusion.3 = f32[4]{0} fusion(f32[4]{0} %p), kind=kLoop, calls=%f, '
+           'metadata={op_name="jit(multi_chunk)/while/body/learn/critic_update/add"}\n'
+           '  %gemm.1 = f32[4]{0} custom-call(f32[4]{0} %p), metadata={op_name="jit(multi_chunk)/while/body/env_step/dot"}\n')
+    names = hlo_op_names(hlo)
+    assert phase_of({"name": "loop_fusion_3", "args": {}}, names) == "critic_update"  # innermost scope wins
+    assert phase_of({"name": "sm90_gemm", "args": {"hlo_op": "gemm.1"}}, names) == "env_step"
+    assert phase_of({"name": "memcpy32_post", "args": {}}, names) == "other"
+    # overlapping kernels count once: [0, 10] U [5, 12] U [20, 21]
+    assert busy_time([{"ts": 0, "dur": 10}, {"ts": 5, "dur": 7}, {"ts": 20, "dur": 1}]) == 13
