@@ -1,3 +1,4 @@
+import collections
 import functools
 import itertools
 
@@ -321,6 +322,19 @@ def test_retd3_pairs_cover_all_pairs_uniformly(retd3_draws):
     assert sum(counts.values()) == N_KEYS
     # 100 expected per pair, binomial std ~9: 60..140 is > 4 sigma.
     assert all(60 <= c <= 140 for c in counts.values()), counts
+
+
+@pytest.mark.parametrize("n", [2, 3, 10])
+def test_select_pair_draws_distinct_members_uniformly_over_pairs(n):
+    keys = jax.random.split(jax.random.PRNGKey(n), 20_000)
+    pairs = np.asarray(jax.jit(jax.vmap(lambda k: off_policy.select_pair(k, n)))(keys))
+    assert pairs.dtype == np.int32 and pairs.min() >= 0 and pairs.max() < n
+    assert np.all(pairs[:, 0] != pairs[:, 1])
+    counts = collections.Counter(tuple(sorted(p)) for p in pairs.tolist())
+    assert set(counts) == set(itertools.combinations(range(n), 2))
+    expected = len(keys) / len(counts)
+    sigma = np.sqrt(expected * (1 - 1 / len(counts)))
+    assert all(abs(c - expected) <= 5 * sigma for c in counts.values()), counts
 
 
 def test_retd3_with_two_critics_has_exactly_td3_target():

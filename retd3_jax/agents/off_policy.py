@@ -360,8 +360,16 @@ def _temperature_step(state, nets, actor_params, batch, key, alpha_tx, axis_name
 
 
 def select_pair(key: jax.Array, n: int) -> jax.Array:
-    """Two distinct critic indices, uniform over all n-choose-2 pairs (int32, shape (2,))."""
-    return jax.random.choice(key, n, (2,), replace=False).astype(jnp.int32)
+    """Two distinct critic indices, uniform over all n-choose-2 pairs (int32, shape (2,)).
+
+    The first is uniform over the n critics, the second over the n - 1 others: every ordered
+    pair of distinct indices has probability 1 / (n (n - 1)), so every unordered pair 2 / (n (n - 1)).
+    Two uniform floats and a floor: `jax.random.choice(replace=False)` shuffles, which is a dozen
+    more small kernels in every update, and our updates are bound by kernel launches on the GPU.
+    """
+    u = jax.random.uniform(key, (2,))  # multiples of 2^-23 in [0, 1): floor(u m) is uniform over 0..m-1 to 1e-6
+    first, other = jnp.minimum(jnp.floor(u * jnp.array([n, n - 1])), jnp.array([n - 1, n - 2])).astype(jnp.int32)
+    return jnp.stack([first, other + (other >= first)])
 
 
 def critics_subset(nets: Networks, params: Any, members: jax.Array, obs: jax.Array, act: jax.Array) -> jax.Array:
