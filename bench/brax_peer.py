@@ -67,13 +67,19 @@ def run(args) -> dict:
     reports: list[tuple[float, int, float]] = []
     timings: list[dict] = []  # Brax's own per-epoch timings, where it reports them
 
+    profile: dict = {}
+
     def progress(step, metrics):
+        if args.profile_report and len(reports) + 1 == args.profile_report:
+            profile.update(profile_stop(profile, step, args))
         reports.append((time.time(), int(step), float(metrics.get("eval/episode_reward", float("nan")))))
         timings.append({k: float(metrics[k]) for k in BRAX_TIMINGS if k in metrics})
         print(f"  {args.algo} step {int(step):>10,}  eval reward {reports[-1][2]:8.1f}  "
               f"at {reports[-1][0] - start:7.1f} s", flush=True)
         # written at every report, so a run cut off by a timeout still leaves its rates
         write_json(args.json, summarize(args, reports, timings, start, shimmed, finished=False))
+        if args.profile_report and len(reports) + 1 == args.profile_report:
+            profile.update(profile_start(step))
 
     hidden = tuple(args.hidden)
     start = time.time()
@@ -97,6 +103,44 @@ def run(args) -> dict:
                                               value_hidden_layer_sizes=hidden),
         )
     return summarize(args, reports, timings, start, shimmed, finished=True)
+
+
+def profile_start(step: int) -> dict:
+    """Start a jax.profiler trace after a report: it covers the next training epoch and evaluation."""
+    import tempfile
+
+    import jax
+
+    trace_dir = tempfile.mkdtemp(prefix="brax_profile_")
+    jax.profiler.start_trace(trace_dir, create_perfetto_trace=True)
+    return {"trace_dir": trace_dir, "from_step": int(step), "start": time.perf_counter()}
+
+
+def profile_stop(profile: dict, step: int, args) -> dict:
+    """Stop the trace at the next report and write bench/profile_chunk's summary of it to --profile-json.
+
+    Brax keeps its training epoch inside `train()`, so it cannot be traced alone; the window holds
+    one training epoch and one evaluation, told apart by their XLA modules ("modules")."""
+    import gzip
+    import shutil
+
+    import jax
+
+    from bench import profile_chunk
+
+    jax.profiler.stop_trace()
+    wall_s = time.perf_counter() - profile["start"]
+    trace_file = next(Path(profile["trace_dir"]).rglob("perfetto_trace.json.gz"))
+    with gzip.open(trace_file) as f:
+        events = profile_chunk.device_events(json.load(f))
+    shutil.rmtree(profile["trace_dir"], ignore_errors=True)
+    env_steps = int(step) - profile["from_step"]
+    out = {"algo": f"brax_{args.algo}", "num_envs": args.num_envs, "env_steps_in_window": env_steps,
+           "batched_env_steps_in_window": env_steps // args.num_envs, "device": str(jax.devices()[0].device_kind),
+           **profile_chunk.summarise(events, wall_s, {})}
+    write_json(args.profile_json, out)
+    print(f"  profiled {env_steps:,} env steps: {out['kernels']} kernels, busy {out['busy_s']:.2f} of {wall_s:.2f} s")
+    return {"summary": out}
 
 
 def summarize(args, reports: list[tuple[float, int, float]], timings: list[dict], start: float, shimmed: bool,
@@ -158,8 +202,13 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--ppo-epochs", type=int, default=4)
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", type=Path, default=None)
+    p.add_argument("--profile-report", type=int, default=None, metavar="K",
+                   help="trace with jax.profiler from report K-1 to report K (K >= 2) and write a summary to --profile-json")
+    p.add_argument("--profile-json", type=Path, default=None)
     args = p.parse_args(argv)
     args.total_steps = int(args.total_steps)
+    if args.profile_report is not None and not (2 <= args.profile_report <= args.num_evals and args.profile_json):
+        p.error("--profile-report K needs 2 <= K <= --num-evals and --profile-json")
     result = run(args)
     print(json.dumps({k: v for k, v in result.items() if k not in ("reports", "brax_timings")}, indent=1))
     write_json(args.json, result)

@@ -8,7 +8,9 @@ until learning has started (the first also compiles), then records one more chun
 whose `jax.named_scope` (see `training.py`: act, env_step, replay_insert, replay_sample,
 critic_update, actor_update, learn, metrics) appears in its trace entry, the innermost first;
 kernels with none are "other". Reported: the chunk's wall time, kernel time per phase, the
-kernel count, how much of the wall time the device was busy, and the costliest kernels.
+kernel count, how much of the wall time the device was busy, kernel time per XLA module (the
+trace's `hlo_module`), and the costliest kernels. `bench/brax_peer.py --profile-report` uses the
+same summary for a window of Brax's own training.
 Runs on the CPU at toy size in the tests, where "device kernels" are XLA's CPU thunks, if the
 trace has them at all; the numbers mean something only on the GPU.
 """
@@ -82,7 +84,11 @@ def busy_time(events: list[dict]) -> float:
 def summarise(events: list[dict], wall_s: float, op_names: dict[str, str], top: int = 25) -> dict:
     by_phase = collections.defaultdict(lambda: [0.0, 0])
     by_name = collections.defaultdict(lambda: [0.0, 0, ""])
+    by_module = collections.defaultdict(lambda: [0.0, 0])
     for e in events:
+        module = by_module[e.get("args", {}).get("hlo_module", "?")]
+        module[0] += e["dur"]
+        module[1] += 1
         phase = phase_of(e, op_names)
         by_phase[phase][0] += e["dur"]
         by_phase[phase][1] += 1
@@ -99,6 +105,7 @@ def summarise(events: list[dict], wall_s: float, op_names: dict[str, str], top: 
         "busy_fraction": busy_time(events) / 1e6 / wall_s if wall_s else None,
         "phases": {p: {"kernel_s": t / 1e6, "kernels": n, "share": t / 1e6 / kernel_s if kernel_s else None}
                    for p, (t, n) in sorted(by_phase.items(), key=lambda kv: -kv[1][0])},
+        "modules": {m: {"kernel_s": t / 1e6, "kernels": n} for m, (t, n) in sorted(by_module.items(), key=lambda kv: -kv[1][0])},
         "top_kernels": [{"name": name, "total_ms": t / 1e3, "count": n, "phase": phase}
                         for name, (t, n, phase) in sorted(by_name.items(), key=lambda kv: -kv[1][0])[:top]],
         "example_args": [e.get("args", {}) for e in events[:3]],

@@ -85,9 +85,16 @@ def test_brax_peer_sac_runs_on_our_env_toy_cpu(tmp_path):
     out = tmp_path / "brax.json"
     result = brax_peer.main(["--algo", "sac", "--num-envs", "4", "--batch-size", "32", "--updates-per-step", "1",
                              "--total-steps", "400", "--learning-starts", "64", "--hidden", "16", "16",
-                             "--episode-length", "30", "--eval-envs", "2", "--num-evals", "3", "--json", str(out)])
+                             "--episode-length", "30", "--eval-envs", "2", "--num-evals", "3", "--json", str(out),
+                             "--profile-report", "3", "--profile-json", str(tmp_path / "profile.json")])
     written = json.loads(out.read_text())
     assert written["algo"] == "brax_sac" and written["finished"] is True
+    # the window from the 2nd to the 3rd report: one training epoch and one evaluation, traced
+    profile = json.loads((tmp_path / "profile.json").read_text())
+    assert profile["env_steps_in_window"] == result["reports"][2][1] - result["reports"][1][1] > 0
+    assert profile["kernels"] > 0 and sum(m["kernels"] for m in profile["modules"].values()) == profile["kernels"]
+    with pytest.raises(SystemExit):
+        brax_peer.main(["--num-evals", "3", "--profile-report", "4", "--profile-json", str(tmp_path / "p.json")])
     times = [t for t, _, _ in result["reports"]]
     assert times == sorted(times) and 0 < times[-1] <= result["wall_clock_s"]
     steps = [s for _, s, _ in result["reports"]]
