@@ -5,11 +5,12 @@ An algorithm is exactly two pure functions (see `ALGORITHMS` at the bottom):
     target(nets, state, batch, key) -> y, shape (B,)     what EVERY critic regresses on
     actor_loss(actor_params, nets, state, batch, key) -> scalar to minimise
 
-Everything else is shared by all algorithms and lives in `update`: each of the
-N critics regresses on the same y (loss = sum over critics of the batch-mean
-squared error), the actor and all targets are updated every `policy_delay`
-critic updates (TD3's delayed policy update), targets by polyak averaging with
-`tau`, optimisers are Adam.
+Everything else is shared by all algorithms: `critic_update` (each of the N
+critics regresses on the same y; loss = sum over critics of the batch-mean
+squared error) and `actor_update` (the actor, then all targets by polyak
+averaging with `tau`), composed by `update` (one critic update, and the actor's
+every `policy_delay` of them: TD3's delayed policy update) and `update_many`
+(many updates in a row, as training runs them); optimisers are Adam.
 
 How RE-TD3 (Randomized Ensemble TD3) differs from TD3, in full:
 
