@@ -3,7 +3,7 @@
     python -m bench.plot_throughput --out docs/throughput.png JSON [JSON ...]
 
 One line with markers per series, log-scale env steps/s (y) against num_envs (x, log2 ticks labelled
-128, 1024, ...). Recognised JSON shapes:
+128, 1024, ...); when every point has the same num_envs, one labelled bar per series instead. Recognised JSON shapes:
 
   bench/env_throughput.py    {"meta", "results": [{num_envs, env, raw}]} -> "LaikagoWalk env" and
                              "raw mjx.step" (control steps/s, i.e. env steps/s, no learning)
@@ -109,6 +109,24 @@ def plot(points: list[dict], title: str, out: Path) -> None:
     plt.close(fig)
 
 
+def plot_bars(points: list[dict], title: str, out: Path) -> None:
+    """All points at one num_envs: one labelled horizontal bar per series, linear scale from 0."""
+    fig, ax = plt.subplots(figsize=(7, 0.9 + 0.5 * len(points)))
+    labels = [p["series"] for p in points][::-1]  # first series on top
+    rates = [p["env_steps_per_s"] for p in points][::-1]
+    bars = ax.barh(labels, rates, color=["tab:red" if lab.startswith("Brax") else "tab:blue" for lab in labels])
+    ax.bar_label(bars, labels=[_si(round(r, -3)) for r in rates], padding=3)
+    ax.set_xlim(0, max(rates) * 1.15)
+    ax.xaxis.set_major_formatter(FuncFormatter(_si))
+    ax.set_xlabel(f"env steps/s at {points[0]['num_envs']} envs")
+    ax.set_title(title, fontsize=10)
+    ax.grid(True, axis="x", alpha=0.3)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out, dpi=120)
+    plt.close(fig)
+
+
 def main(argv: list[str] | None = None) -> list[dict]:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--out", type=Path, required=True, help="PNG to write (the CSV goes next to it)")
@@ -131,13 +149,17 @@ def main(argv: list[str] | None = None) -> list[dict]:
         title += f" ({next(iter(devices))})"
     order = {s: i for i, s in enumerate(dict.fromkeys(q["series"] for q in points))}  # first seen first
     points.sort(key=lambda q: (order[q["series"]], q["num_envs"]))
-    plot(points, title, args.out)
+    one_size = len({q["num_envs"] for q in points}) == 1  # nothing to draw against: bars, not lines
+    if one_size:
+        plot_bars(points, title.replace(" vs num_envs", ""), args.out)
+    else:
+        plot(points, title, args.out)
     csv_path = args.out.with_suffix(".csv")
     with csv_path.open("w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=["series", "num_envs", "env_steps_per_s", "source_file"])
         writer.writeheader()
         writer.writerows(points)
-    print(f"wrote {args.out} and {csv_path} ({len(points)} points)")
+    print(f"wrote {args.out} ({'bars' if one_size else 'lines'}) and {csv_path} ({len(points)} points)")
     return points
 
 

@@ -87,3 +87,13 @@ def test_none_rate_is_skipped(tmp_path, capsys):
     assert [(p["series"], p["num_envs"]) for p in points] == [("Brax PPO (train)", 4096)]
     assert _csv(out) == {("Brax PPO (train)", 4096): 5e5}
     assert "skipping Brax PPO (train) at num_envs=1024" in capsys.readouterr().out
+
+
+def test_points_at_one_size_are_drawn_as_bars_and_several_sizes_as_lines(tmp_path, capsys):
+    one = _brax(tmp_path, [{"algo": "brax_sac", "num_envs": 4096, "env_steps_per_s": 5.0},
+                           {"algo": "retd3", "num_envs": 4096, "env_steps_per_s": 6.0}])
+    out = tmp_path / "bars.png"
+    plot_throughput.main(["--out", str(out), str(one)])
+    assert "(bars)" in capsys.readouterr().out and out.read_bytes()[:4] == b"\x89PNG"
+    plot_throughput.main(["--out", str(tmp_path / "lines.png"), str(TRAIN_JSON)])
+    assert "(lines)" in capsys.readouterr().out
