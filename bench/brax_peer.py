@@ -138,6 +138,9 @@ def profile_stop(profile: dict, step: int, args) -> dict:
     out = {"algo": f"brax_{args.algo}", "num_envs": args.num_envs, "env_steps_in_window": env_steps,
            "batched_env_steps_in_window": env_steps // args.num_envs, "device": str(jax.devices()[0].device_kind),
            **profile_chunk.summarise(events, wall_s, {})}
+    # the busiest module is the training epoch's; the evaluation's runs far fewer env steps
+    train_module = next(iter(out["modules"].values()), {"kernels": 0})
+    out["training_kernels_per_batched_step"] = train_module["kernels"] / max(1, out["batched_env_steps_in_window"])
     write_json(args.profile_json, out)
     print(f"  profiled {env_steps:,} env steps: {out['kernels']} kernels, busy {out['busy_s']:.2f} of {wall_s:.2f} s")
     return {"summary": out}

@@ -150,6 +150,7 @@ def main(argv: list[str] | None = None) -> dict:
            "updates_per_step": cfg["updates_per_step"], "steps_per_chunk": per_chunk // cfg["num_envs"],
            "updates_in_chunk": float(metrics["updates"][0]),
            "device": str(jax.devices()[0].device_kind), "jax": jax.__version__, **summarise(events, wall_s, op_names)}
+    out["kernels_per_batched_step"] = out["kernels"] / out["steps_per_chunk"]
     print(f"{out['algo']} {out['num_envs']} envs: chunk {wall_s * 1e3:.1f} ms, {out['kernels']} kernels, "
           f"busy {out['busy_s'] * 1e3:.1f} ms")
     for phase, v in out["phases"].items():
