@@ -67,18 +67,19 @@ def run(args) -> dict:
     reports: list[tuple[float, int, float]] = []
     timings: list[dict] = []  # Brax's own per-epoch timings, where it reports them
 
-    profile: dict = {}
+    profile: dict = {}  # the open trace window, between reports profile_report - 1 and profile_report
 
     def progress(step, metrics):
-        if args.profile_report and len(reports) + 1 == args.profile_report:
-            profile.update(profile_stop(profile, step, args))
+        report = len(reports) + 1  # this report's number
+        if report == args.profile_report:
+            profile_stop(profile, step, args)
         reports.append((time.time(), int(step), float(metrics.get("eval/episode_reward", float("nan")))))
         timings.append({k: float(metrics[k]) for k in BRAX_TIMINGS if k in metrics})
         print(f"  {args.algo} step {int(step):>10,}  eval reward {reports[-1][2]:8.1f}  "
               f"at {reports[-1][0] - start:7.1f} s", flush=True)
         # written at every report, so a run cut off by a timeout still leaves its rates
         write_json(args.json, summarize(args, reports, timings, start, shimmed, finished=False))
-        if args.profile_report and len(reports) + 1 == args.profile_report:
+        if args.profile_report and report == args.profile_report - 1:
             profile.update(profile_start(step))
 
     hidden = tuple(args.hidden)
@@ -116,12 +117,11 @@ def profile_start(step: int) -> dict:
     return {"trace_dir": trace_dir, "from_step": int(step), "start": time.perf_counter()}
 
 
-def profile_stop(profile: dict, step: int, args) -> dict:
+def profile_stop(profile: dict, step: int, args) -> None:
     """Stop the trace at the next report and write bench/profile_chunk's summary of it to --profile-json.
 
     Brax keeps its training epoch inside `train()`, so it cannot be traced alone; the window holds
     one training epoch and one evaluation, told apart by their XLA modules ("modules")."""
-    import gzip
     import shutil
 
     import jax
@@ -130,9 +130,7 @@ def profile_stop(profile: dict, step: int, args) -> dict:
 
     jax.profiler.stop_trace()
     wall_s = time.perf_counter() - profile["start"]
-    trace_file = next(Path(profile["trace_dir"]).rglob("perfetto_trace.json.gz"))
-    with gzip.open(trace_file) as f:
-        events = profile_chunk.device_events(json.load(f))
+    events = profile_chunk.read_trace_events(profile["trace_dir"])
     shutil.rmtree(profile["trace_dir"], ignore_errors=True)
     env_steps = int(step) - profile["from_step"]
     out = {"algo": f"brax_{args.algo}", "num_envs": args.num_envs, "env_steps_in_window": env_steps,
@@ -143,7 +141,6 @@ def profile_stop(profile: dict, step: int, args) -> dict:
     out["training_kernels_per_batched_step"] = train_module["kernels"] / max(1, out["batched_env_steps_in_window"])
     write_json(args.profile_json, out)
     print(f"  profiled {env_steps:,} env steps: {out['kernels']} kernels, busy {out['busy_s']:.2f} of {wall_s:.2f} s")
-    return {"summary": out}
 
 
 def summarize(args, reports: list[tuple[float, int, float]], timings: list[dict], start: float, shimmed: bool,

@@ -47,6 +47,13 @@ def device_events(trace: dict) -> list[dict]:
             and not e.get("name", "").startswith("$")]  # "$file:line fn" are Python frames
 
 
+def read_trace_events(trace_dir: str | Path) -> list[dict]:
+    """The device events of the Perfetto trace `jax.profiler` wrote under trace_dir."""
+    trace_file = next(Path(trace_dir).rglob("perfetto_trace.json.gz"))
+    with gzip.open(trace_file) as f:
+        return device_events(json.load(f))
+
+
 def hlo_op_names(hlo_text: str) -> dict[str, str]:
     """{instruction name: its op_name metadata, the JAX name stack} from compiled HLO text.
 
@@ -97,12 +104,13 @@ def summarise(events: list[dict], wall_s: float, op_names: dict[str, str], top: 
         entry[1] += 1
         entry[2] = phase
     kernel_s = sum(v[0] for v in by_phase.values()) / 1e6
+    busy_s = busy_time(events) / 1e6
     return {
         "wall_s": wall_s,
         "kernel_s": kernel_s,
         "kernels": len(events),
-        "busy_s": busy_time(events) / 1e6,
-        "busy_fraction": busy_time(events) / 1e6 / wall_s if wall_s else None,
+        "busy_s": busy_s,
+        "busy_fraction": busy_s / wall_s if wall_s else None,
         "phases": {p: {"kernel_s": t / 1e6, "kernels": n, "share": t / 1e6 / kernel_s if kernel_s else None}
                    for p, (t, n) in sorted(by_phase.items(), key=lambda kv: -kv[1][0])},
         "modules": {m: {"kernel_s": t / 1e6, "kernels": n} for m, (t, n) in sorted(by_module.items(), key=lambda kv: -kv[1][0])},
@@ -143,9 +151,7 @@ def main(argv: list[str] | None = None) -> dict:
             ts, metrics = compiled(ts)
             jax.block_until_ready((ts, metrics))
             wall_s = time.perf_counter() - start
-        trace_file = next(Path(trace_dir).rglob("perfetto_trace.json.gz"))
-        with gzip.open(trace_file) as f:
-            events = device_events(json.load(f))
+        events = read_trace_events(trace_dir)
     out = {"algo": cfg["algo"], "num_envs": cfg["num_envs"], "batch_size": cfg["batch_size"],
            "updates_per_step": cfg["updates_per_step"], "steps_per_chunk": per_chunk // cfg["num_envs"],
            "updates_in_chunk": float(metrics["updates"][0]),
