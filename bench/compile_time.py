@@ -7,6 +7,9 @@ and the evaluation) for the default parallel preset and times, one after the oth
 each one's `jit(...).lower(shapes)` (Python: tracing the MJX step, vmap's batching, lowering to
 StableHLO; holds the GIL, so in `runner.run` these add up) and then each one's `.compile()` (XLA;
 outside the GIL, so in `runner.run` they overlap). A cold process, no persistent compile cache.
+Then each compiled function runs twice, timed to completion: the first run of a module pays for
+loading its kernels onto the device (and any lazy setup) on top of the work, so first minus second
+is what a launch spends beyond the steady rate (train.py's "init" phase is init's first run).
 Tracing order matters: a function traced first pays for JAX's caches the later ones reuse. Runs
 on the CPU at toy size (the test does).
 """
@@ -33,10 +36,23 @@ def measure(overrides: dict) -> dict:
         t = time.perf_counter()
         lowered[name] = fn.lower(*args)
         result[f"{name}_lower_s"] = time.perf_counter() - t
+    compiled = {}
     for name, low in lowered.items():
         t = time.perf_counter()
-        low.compile()
+        compiled[name] = low.compile()
         result[f"{name}_compile_s"] = time.perf_counter() - t
+    ts = None
+    for run in ("first", "second"):
+        for name in ("init", "train_chunk", "evaluate"):
+            args = {"init": lambda: (keys,), "train_chunk": lambda: (ts,),
+                    "evaluate": lambda: (ts.agent.actor_params, eval_keys)}[name]()
+            t = time.perf_counter()
+            out = jax.block_until_ready(compiled[name](*args))
+            result[f"{name}_{run}_run_s"] = time.perf_counter() - t
+            if name == "init":
+                ts = out
+            elif name == "train_chunk":  # the chunk donates its input
+                ts = out[0]
     result["lower_total_s"] = sum(v for k, v in result.items() if k.endswith("_lower_s"))
     result["compile_total_s"] = sum(v for k, v in result.items() if k.endswith("_compile_s"))
     return dict(result, algo=cfg["algo"], num_envs=cfg["num_envs"], seeds=len(cfg["seeds"]),
@@ -50,13 +66,15 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--seeds", type=int, nargs="+", default=[0])
     p.add_argument("--eval-episodes", type=int, default=2)
     p.add_argument("--buffer-size", type=int, default=None, help="smaller for toy runs")
+    p.add_argument("--steps-per-chunk", type=int, default=None, help="default: the preset's; smaller for toy runs")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     overrides = dict(algo=args.algo, num_envs=args.num_envs, seeds=args.seeds, eval_episodes=args.eval_episodes,
-                     buffer_size=args.buffer_size)
+                     buffer_size=args.buffer_size, steps_per_chunk=args.steps_per_chunk)
     result = measure(overrides)
     for name in ("init", "train_chunk", "evaluate"):
-        print(f"{name:<12} lower {result[f'{name}_lower_s']:6.1f} s   compile {result[f'{name}_compile_s']:6.1f} s")
+        print(f"{name:<12} lower {result[f'{name}_lower_s']:6.1f} s   compile {result[f'{name}_compile_s']:6.1f} s   "
+              f"first run {result[f'{name}_first_run_s']:6.2f} s   second run {result[f'{name}_second_run_s']:6.2f} s")
     print(f"{'total':<12} lower {result['lower_total_s']:6.1f} s   compile {result['compile_total_s']:6.1f} s "
           f"({result['device']}, {args.num_envs} envs, {len(args.seeds)} seed(s))")
     write_json(args.json, result)

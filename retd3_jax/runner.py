@@ -511,23 +511,24 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
     # side by side from shapes alone (docs/benchmarks.md, "Where the compile time goes"). Tracing
     # holds the GIL, so the chunk, needed first, is traced alone before the others start, and
     # training does not wait for the evaluation: it finishes compiling during the first chunks.
-    # On several devices the sharded state's layouts are known only from init's output, so init
-    # runs first.
+    # init also runs in its thread as soon as it is compiled: its first run on a GPU pays for
+    # loading the solver libraries' kernels (seconds on an H100), which then overlaps the chunk's
+    # compilation. On several devices the sharded state's layouts are known only from init's
+    # output, so init runs first.
     pool = concurrent.futures.ThreadPoolExecutor(2)
     with _timed(seconds, "compile"):
         sharded = jax.device_count() > 1
         shapes = jax.block_until_ready(init(keys)) if sharded else jax.eval_shape(init, keys)
         lowered_chunk = train_chunk.lower(shapes)
         options = FAST_COMPILE_OPTIONS if fast_compile else None
-        init_compiling = None if sharded else pool.submit(lambda: init.lower(keys).compile(options))
+        initialised = None if sharded else pool.submit(lambda: jax.block_until_ready(init.lower(keys).compile(options)(keys)))
         evaluate = pool.submit(lambda: evaluate.lower(shapes.agent.actor_params, eval_keys).compile(options))
         train_chunk = lowered_chunk.compile(options)
-        init = init_compiling.result() if init_compiling else init
     pool.shutdown(wait=False)
-    print(f"compiled init and the training chunk in {seconds['compile']:.1f} s{' (--fast-compile)' if fast_compile else ''} "
-          "(the evaluation compiles on meanwhile)")
-    with _timed(seconds, "init"):  # a resume's restore included
-        ts = shapes if sharded else jax.block_until_ready(init(keys))  # sharded: init already ran
+    print(f"compiled the training chunk in {seconds['compile']:.1f} s{' (--fast-compile)' if fast_compile else ''} "
+          "(init and the evaluation compile on meanwhile)")
+    with _timed(seconds, "init"):  # waiting for init's thread (sharded: init already ran); a resume's restore included
+        ts = shapes if sharded else initialised.result()
         if resume:
             ts, start_step, host = checkpoints.restore(ts, host)
             print(f"resumed {run_dir} at {start_step:,} env steps")

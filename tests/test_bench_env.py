@@ -176,12 +176,14 @@ def test_compile_time_toy_cpu(tmp_path):
 
     out = tmp_path / "compile.json"
     r = compile_time.main(["--num-envs", "4", "--seeds", "0", "1", "--eval-episodes", "1", "--buffer-size", "1024",
-                           "--json", str(out)])
+                           "--steps-per-chunk", "4", "--json", str(out)])
     assert json.loads(out.read_text()) == json.loads(json.dumps(r))
     assert r["num_envs"] == 4 and r["seeds"] == 2
     parts = [f"{f}_{p}_s" for f in ("init", "train_chunk", "evaluate") for p in ("lower", "compile")]
     assert all(_positive(r[k]) for k in parts)
     assert math.isclose(r["lower_total_s"] + r["compile_total_s"], sum(r[k] for k in parts))
+    runs = [f"{f}_{n}_run_s" for f in ("init", "train_chunk", "evaluate") for n in ("first", "second")]
+    assert all(_positive(r[k]) for k in runs)
 
 
 def test_update_cost_times_ours_and_brax_sac_on_the_same_batches_toy_cpu(tmp_path):
