@@ -41,18 +41,17 @@ def measure(overrides: dict) -> dict:
         t = time.perf_counter()
         compiled[name] = low.compile()
         result[f"{name}_compile_s"] = time.perf_counter() - t
-    ts = None
+
+    def timed_run(name, run, *args):
+        t = time.perf_counter()
+        out = jax.block_until_ready(compiled[name](*args))
+        result[f"{name}_{run}_run_s"] = time.perf_counter() - t
+        return out
+
     for run in ("first", "second"):
-        for name in ("init", "train_chunk", "evaluate"):
-            args = {"init": lambda: (keys,), "train_chunk": lambda: (ts,),
-                    "evaluate": lambda: (ts.agent.actor_params, eval_keys)}[name]()
-            t = time.perf_counter()
-            out = jax.block_until_ready(compiled[name](*args))
-            result[f"{name}_{run}_run_s"] = time.perf_counter() - t
-            if name == "init":
-                ts = out
-            elif name == "train_chunk":  # the chunk donates its input
-                ts = out[0]
+        ts = timed_run("init", run, keys)
+        ts, _ = timed_run("train_chunk", run, ts)  # the chunk donates its input
+        timed_run("evaluate", run, ts.agent.actor_params, eval_keys)
     result["lower_total_s"] = sum(v for k, v in result.items() if k.endswith("_lower_s"))
     result["compile_total_s"] = sum(v for k, v in result.items() if k.endswith("_compile_s"))
     return dict(result, algo=cfg["algo"], num_envs=cfg["num_envs"], seeds=len(cfg["seeds"]),
