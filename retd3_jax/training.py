@@ -369,50 +369,60 @@ def make_evaluate(env: Env, num_episodes: int, episode_length: int) -> Callable[
     Runs `env.unwrapped`: training wrappers would auto-reset mid-trace and
     truncate on their own clock; here the time limit is `episode_length`.
     """
-    episode = _make_episode(env, num_episodes, episode_length)
+    episodes = _make_episodes(env, num_episodes, episode_length, params_per_episode=False)
 
     def evaluate(actor_params, key):
-        return jax.vmap(episode, in_axes=(None, 0))(actor_params, jax.random.split(key, num_episodes))
+        return episodes(actor_params, jax.random.split(key, num_episodes))
 
     return evaluate
 
 
-def _make_episode(env: Env, num_episodes: int, episode_length: int) -> Callable[[Any, jax.Array], EvalResult]:
-    """`episode(actor_params, key)`: one deterministic episode, its state frozen once done
-    (num_episodes only checked here, for both evaluations)."""
+def _make_episodes(env: Env, num_episodes: int, episode_length: int, params_per_episode: bool) -> Callable:
+    """`episodes(actor_params, keys) -> EvalResult`: one deterministic episode per key, each frozen
+    once done; actor_params are shared, or one set per episode (leading axis) if
+    `params_per_episode`. num_episodes is only checked here, for both evaluations.
+
+    The scan runs over a vmapped step rather than a vmap over a scanned episode: the same
+    episodes, a third less tracing and lowering with one seed (the evaluation's part of a
+    launch's compile time; docs/benchmarks.md, "Where the compile time goes")."""
     if num_episodes < 1 or episode_length < 1:
         raise ValueError(f"need num_episodes, episode_length >= 1, got {num_episodes}, {episode_length}")
     base = env.unwrapped
 
-    def episode(actor_params, key):
-        def step(carry, _):
-            state, running = carry
-            stepped = base.step(state, act_deterministic(actor_params, state.obs))
-            state = jax.tree.map(lambda new, old: jnp.where(running, new, old), stepped, state)
-            trace = (jnp.where(running, state.reward, 0.0), running, state.metrics)
-            return (state, running * (1.0 - state.done)), trace
+    def step(actor_params, state, running):
+        stepped = base.step(state, act_deterministic(actor_params, state.obs))
+        state = jax.tree.map(lambda new, old: jnp.where(running, new, old), stepped, state)
+        trace = (jnp.where(running, state.reward, 0.0), running, state.metrics)
+        return state, running * (1.0 - state.done), trace
 
-        state = base.reset(key)
-        _, (rewards, alive, metrics) = jax.lax.scan(
-            step, (state, jnp.ones((), jnp.float32)), None, length=episode_length
-        )
-        return EvalResult(jnp.sum(rewards), jnp.sum(alive), rewards, alive, metrics)
+    batched_step = jax.vmap(step, in_axes=(0 if params_per_episode else None, 0, 0))
 
-    return episode
+    def episodes(actor_params, keys):
+        def body(carry, _):
+            state, running, trace = batched_step(actor_params, *carry)
+            return (state, running), trace
+
+        state = jax.vmap(base.reset)(keys)
+        running = jnp.ones(keys.shape[:1], jnp.float32)
+        _, (rewards, alive, metrics) = jax.lax.scan(body, (state, running), None, length=episode_length)
+        rewards, alive, metrics = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), (rewards, alive, metrics))
+        return EvalResult(jnp.sum(rewards, axis=1), jnp.sum(alive, axis=1), rewards, alive, metrics)
+
+    return episodes
 
 
 def make_multi_seed_evaluate(env: Env, num_episodes: int, episode_length: int) -> Callable[[Any, jax.Array], EvalResult]:
     """`jax.vmap(make_evaluate(...))` over a leading seed axis of actor_params and keys, with the
     same episodes, but the seeds' episodes batched as one flat axis: one vmap level over the env
     instead of two, which halves the tracing of the MJX step (`over_seeds` says why that counts)."""
-    episode = _make_episode(env, num_episodes, episode_length)
+    episodes = _make_episodes(env, num_episodes, episode_length, params_per_episode=True)
 
     def evaluate(actor_params, keys):
         n_seeds = keys.shape[0]
         episode_keys = jax.vmap(lambda k: jax.random.split(k, num_episodes))(keys)
         flat_keys = episode_keys.reshape(n_seeds * num_episodes, *episode_keys.shape[2:])
         flat_params = jax.tree.map(lambda p: jnp.repeat(p, num_episodes, axis=0), actor_params)
-        flat = jax.vmap(episode)(flat_params, flat_keys)
+        flat = episodes(flat_params, flat_keys)
         return jax.tree.map(lambda x: x.reshape(n_seeds, num_episodes, *x.shape[1:]), flat)
 
     return evaluate
