@@ -25,7 +25,7 @@ from bench.common import write_json
 from retd3_jax import envs, runner
 
 
-def measure(overrides: dict) -> dict:
+def measure(overrides: dict, lower_only: bool = False) -> dict:
     cfg = runner.resolve_config(dict(overrides, progress=False))
     init, chunk, _, evaluate = runner.make_functions(cfg, envs.make("LaikagoWalk", **cfg["env"]))
     keys, eval_keys = runner.seed_keys(cfg["seeds"])
@@ -36,6 +36,11 @@ def measure(overrides: dict) -> dict:
         t = time.perf_counter()
         lowered[name] = fn.lower(*args)
         result[f"{name}_lower_s"] = time.perf_counter() - t
+    result["lower_total_s"] = sum(v for k, v in result.items() if k.endswith("_lower_s"))
+    about = dict(algo=cfg["algo"], num_envs=cfg["num_envs"], seeds=len(cfg["seeds"]), eval_episodes=cfg["eval_episodes"],
+                 device=jax.devices()[0].device_kind, jax=jax.__version__, lower_only=lower_only)
+    if lower_only:
+        return dict(result, **about)
     compiled = {}
     for name, low in lowered.items():
         t = time.perf_counter()
@@ -52,10 +57,8 @@ def measure(overrides: dict) -> dict:
         ts = timed_run("init", run, keys)
         ts, _ = timed_run("train_chunk", run, ts)  # the chunk donates its input
         timed_run("evaluate", run, ts.agent.actor_params, eval_keys)
-    result["lower_total_s"] = sum(v for k, v in result.items() if k.endswith("_lower_s"))
     result["compile_total_s"] = sum(v for k, v in result.items() if k.endswith("_compile_s"))
-    return dict(result, algo=cfg["algo"], num_envs=cfg["num_envs"], seeds=len(cfg["seeds"]),
-                eval_episodes=cfg["eval_episodes"], device=jax.devices()[0].device_kind, jax=jax.__version__)
+    return dict(result, **about)
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -66,11 +69,18 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--eval-episodes", type=int, default=2)
     p.add_argument("--buffer-size", type=int, default=None, help="smaller for toy runs")
     p.add_argument("--steps-per-chunk", type=int, default=None, help="default: the preset's; smaller for toy runs")
+    p.add_argument("--lower-only", action="store_true",
+                   help="time tracing + lowering only (no XLA compile, no runs): quick, and the part a warm cache cannot skip")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     overrides = dict(algo=args.algo, num_envs=args.num_envs, seeds=args.seeds, eval_episodes=args.eval_episodes,
                      buffer_size=args.buffer_size, steps_per_chunk=args.steps_per_chunk)
-    result = measure(overrides)
+    result = measure(overrides, args.lower_only)
+    if args.lower_only:
+        print("  ".join(f"{n} lower {result[f'{n}_lower_s']:.1f} s" for n in ("init", "train_chunk", "evaluate"))
+              + f"  total {result['lower_total_s']:.1f} s ({result['device']}, {args.num_envs} envs, {len(args.seeds)} seed(s))")
+        write_json(args.json, result)
+        return result
     for name in ("init", "train_chunk", "evaluate"):
         print(f"{name:<12} lower {result[f'{name}_lower_s']:6.1f} s   compile {result[f'{name}_compile_s']:6.1f} s   "
               f"first run {result[f'{name}_first_run_s']:6.2f} s   second run {result[f'{name}_second_run_s']:6.2f} s")

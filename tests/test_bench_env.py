@@ -185,6 +185,12 @@ def test_compile_time_toy_cpu(tmp_path):
     runs = [f"{f}_{n}_run_s" for f in ("init", "train_chunk", "evaluate") for n in ("first", "second")]
     assert all(_positive(r[k]) for k in runs)
 
+    lowered = compile_time.main(["--num-envs", "4", "--seeds", "0", "--eval-episodes", "1", "--buffer-size", "1024",
+                                 "--steps-per-chunk", "4", "--lower-only"])
+    assert lowered["lower_only"] and lowered["seeds"] == 1
+    assert all(_positive(lowered[f"{f}_lower_s"]) for f in ("init", "train_chunk", "evaluate"))
+    assert not any(k.endswith(("_compile_s", "_run_s")) for k in lowered)
+
 
 def test_update_cost_times_ours_and_brax_sac_on_the_same_batches_toy_cpu(tmp_path):
     from bench import update_cost
