@@ -242,7 +242,10 @@ class LaikagoWalk(Env):
             energy = energy + jnp.sum(jnp.abs(data.actuator_force * joint_velocity)) * dt
             return (data, energy), None
 
-        (data, energy), _ = jax.lax.scan(substep, (data, jnp.zeros(())), None, length=self._n_substeps)
+        # The energy starts as a function of the data, not a constant: under vmap a constant carry
+        # becomes batched after one step, and JAX then batches the whole MJX step a second time
+        # (0.4 s more tracing per vmapped env step on the CPU; docs/benchmarks.md).
+        (data, energy), _ = jax.lax.scan(substep, (data, 0.0 * data.time), None, length=self._n_substeps)
         return data, energy
 
     def _observation(self, data: mjx.Data, lin_acc_world: jax.Array) -> jax.Array:
