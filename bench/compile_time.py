@@ -76,19 +76,17 @@ def main(argv: list[str] | None = None) -> dict:
     overrides = dict(algo=args.algo, num_envs=args.num_envs, seeds=args.seeds, eval_episodes=args.eval_episodes,
                      buffer_size=args.buffer_size, steps_per_chunk=args.steps_per_chunk)
     result = measure(overrides, args.lower_only)
-    if args.lower_only:
-        print("  ".join(f"{n} lower {result[f'{n}_lower_s']:.1f} s" for n in ("init", "train_chunk", "evaluate"))
-              + f"  total {result['lower_total_s']:.1f} s ({result['device']}, {args.num_envs} envs, {len(args.seeds)} seed(s))")
-        write_json(args.json, result)
-        return result
     for name in ("init", "train_chunk", "evaluate"):
-        print(f"{name:<12} lower {result[f'{name}_lower_s']:6.1f} s   compile {result[f'{name}_compile_s']:6.1f} s   "
-              f"first run {result[f'{name}_first_run_s']:6.2f} s   second run {result[f'{name}_second_run_s']:6.2f} s")
-    print(f"{'total':<12} lower {result['lower_total_s']:6.1f} s   compile {result['compile_total_s']:6.1f} s "
+        line = f"{name:<12} lower {result[f'{name}_lower_s']:6.1f} s"
+        if not args.lower_only:
+            line += (f"   compile {result[f'{name}_compile_s']:6.1f} s   first run {result[f'{name}_first_run_s']:6.2f} s"
+                     f"   second run {result[f'{name}_second_run_s']:6.2f} s")
+        print(line)
+    compile_total = "" if args.lower_only else f"   compile {result['compile_total_s']:6.1f} s"
+    print(f"{'total':<12} lower {result['lower_total_s']:6.1f} s{compile_total} "
           f"({result['device']}, {args.num_envs} envs, {len(args.seeds)} seed(s))")
     write_json(args.json, result)
     return result
-
 
 if __name__ == "__main__":
     main()

@@ -389,18 +389,18 @@ def _make_episodes(env: Env, num_episodes: int, episode_length: int, params_per_
         raise ValueError(f"need num_episodes, episode_length >= 1, got {num_episodes}, {episode_length}")
     base = env.unwrapped
 
-    def step(actor_params, state, running):
+    def step(actor_params, carry):
+        state, running = carry
         stepped = base.step(state, act_deterministic(actor_params, state.obs))
         state = jax.tree.map(lambda new, old: jnp.where(running, new, old), stepped, state)
         trace = (jnp.where(running, state.reward, 0.0), running, state.metrics)
-        return state, running * (1.0 - state.done), trace
+        return (state, running * (1.0 - state.done)), trace
 
-    batched_step = jax.vmap(step, in_axes=(0 if params_per_episode else None, 0, 0))
+    batched_step = jax.vmap(step, in_axes=(0 if params_per_episode else None, 0))
 
     def episodes(actor_params, keys):
         def body(carry, _):
-            state, running, trace = batched_step(actor_params, *carry)
-            return (state, running), trace
+            return batched_step(actor_params, carry)
 
         state = jax.vmap(base.reset)(keys)
         running = jnp.ones(keys.shape[:1], jnp.float32)

@@ -244,7 +244,7 @@ class LaikagoWalk(Env):
 
         # The energy starts as a function of the data, not a constant: under vmap a constant carry
         # becomes batched after one step, and JAX then batches the whole MJX step a second time
-        # (0.4 s more tracing per vmapped env step on the CPU; docs/benchmarks.md).
+        # (docs/benchmarks.md, "Where the compile time goes").
         (data, energy), _ = jax.lax.scan(substep, (data, 0.0 * data.time), None, length=self._n_substeps)
         return data, energy
 
