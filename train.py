@@ -160,7 +160,7 @@ def avoid_cpu_deadlock(batch: int) -> bool:
     XLA worker parked on a futex), with or without --xla_cpu_multi_thread_eigen=false or async
     dispatch off, and runs normally when the process is limited to one core. XLA sizes its CPU thread pool from
     the affinity when its client starts, so this must run before the first JAX computation.
-    Returns True if it pinned.
+    Returns True if the process now runs XLA on one core for this reason.
     """
     import os
 
@@ -171,8 +171,6 @@ def avoid_cpu_deadlock(batch: int) -> bool:
     cores = os.sched_getaffinity(0)
     if len(cores) > 1:
         os.sched_setaffinity(0, {min(cores)})
-        print(f"train.py: CPU-only JAX with {batch} envs in a batch: running XLA on one core (XLA CPU "
-              f"can deadlock on MJX batches above {CPU_SAFE_BATCH} with several threads; see train.py)", file=sys.stderr)
     return True
 
 
@@ -192,7 +190,8 @@ def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
     overrides = {k: v for k, v in vars(args).items() if k not in ("logdir", "run_name", "resume", "compile_cache", "fast_compile")}
     use_compile_cache(args.compile_cache)
-    avoid_cpu_deadlock(_batch_of(args))
+    batch = _batch_of(args)
+    pinned = avoid_cpu_deadlock(batch)
 
     from retd3_jax import runner
 
@@ -207,6 +206,9 @@ def main(argv: list[str] | None = None) -> int:
     except (ValueError, KeyError, TypeError, runner.RunError) as e:
         print(f"train.py: error: {e.args[0] if isinstance(e, KeyError) else e}", file=sys.stderr)
         return 2
+    if pinned:  # said only once the flags are known to be good, so that a refusal stands alone
+        print(f"train.py: CPU-only JAX with {batch} envs in a batch: running XLA on one core (XLA CPU "
+              f"can deadlock on MJX batches above {CPU_SAFE_BATCH} with several threads; see train.py)", file=sys.stderr)
     print(f"run directory: {run_dir}")
     try:
         summary = runner.run(cfg, run_dir, resume=args.resume is not None, fast_compile=args.fast_compile)
