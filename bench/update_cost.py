@@ -10,7 +10,10 @@ scan of `off_policy.update` that training ran before, a `lax.cond` in every upda
 the body of its SAC `sgd_step` (brax.training.agents.sac.train 0.14.2: alpha, critic and actor updates through Brax's
 own `sac_losses` and `gradients.gradient_update_fn`, then the soft target update), assembled from
 Brax's public modules because `train()` keeps it local. Each function is compiled once, run once
-as warm-up, then timed `--repeats` times; reported: median ms per update and the ratio to Brax.
+as warm-up, then timed `--repeats` times; reported: median ms per update and the ratio to Brax,
+and per loop body of the compiled module the count of kernel-launching instructions, with how
+many of them only do integer work (PRNG keys, indices): on a GPU at these sizes launches, not
+FLOPs, set the pace.
 Runs on the CPU at toy size in the tests; its numbers mean something only on the GPU.
 """
 
@@ -19,6 +22,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import re
 import time
 from pathlib import Path
 
@@ -112,11 +116,37 @@ def brax_sac(batch_size: int, hidden: tuple[int, ...]):
     return state, run
 
 
+KERNEL_OPS = ("fusion", "dot", "custom-call", "rng-bit-generator", "convolution", "sort", "scatter", "gather")
+
+
+def loop_kernel_counts(hlo_text: str) -> list[dict[str, int]]:
+    """Per while-loop body of a compiled module: the instructions that become kernels, and how many
+    of them produce only integers (PRNG key arithmetic, indices), outermost body first.
+
+    A scan body's top-level fusions, dots and custom calls each launch (at least) one kernel per
+    iteration on a GPU; the integer-typed ones are the bookkeeping around the arithmetic. Nested
+    loops (`while` inside a body) are listed as bodies of their own.
+    """
+    computations = {}
+    for block in re.split(r"\n(?=\S)", hlo_text):
+        name = block.split(" ", 1)[0].lstrip("%")
+        computations[name] = block
+    bodies = re.findall(r"while\(.*?body=%?([\w.\-]+)", hlo_text)
+    counts = []
+    for body in dict.fromkeys(bodies):
+        block = computations.get(body, "")
+        ops = re.findall(r"= ((?:\([^=]*?\))|\S+) (" + "|".join(KERNEL_OPS) + r")\(", block)
+        integer = sum(1 for shape, _ in ops if re.fullmatch(r"\(?((u|s)(8|16|32|64)\[[^\]]*\][^,]*,? ?)+\)?", shape))
+        counts.append({"body": body, "kernels": len(ops), "integer_kernels": integer})
+    return counts
+
+
 def time_learner(state, run, batches, repeats: int) -> dict:
     fn = jax.jit(run)
     t0 = time.perf_counter()
     compiled = fn.lower(state, batches).compile()
     compile_s = time.perf_counter() - t0
+    loops = loop_kernel_counts(compiled.as_text())
     state = jax.block_until_ready(compiled(state, batches))  # warm-up
     times = []
     for _ in range(repeats):
@@ -124,7 +154,8 @@ def time_learner(state, run, batches, repeats: int) -> dict:
         state = jax.block_until_ready(compiled(state, batches))
         times.append(time.perf_counter() - t0)
     finite = all(bool(jnp.all(jnp.isfinite(x))) for x in jax.tree.leaves(state) if jnp.issubdtype(x.dtype, jnp.floating))
-    return {"compile_s": compile_s, "times_s": times, "median_s": float(np.median(times)), "finite": finite}
+    return {"compile_s": compile_s, "times_s": times, "median_s": float(np.median(times)), "finite": finite,
+            "loop_kernels": loops}
 
 
 LEARNERS = {
@@ -159,13 +190,16 @@ def main(argv: list[str] | None = None) -> dict:
         r = time_learner(state, run, batches, args.repeats)
         r["ms_per_update"] = 1e3 * r["median_s"] / args.updates
         results[name] = r
+        loops = ", ".join(f"{c['kernels']} ({c['integer_kernels']} integer)" for c in r["loop_kernels"])
         print(f"{name:>15}: {r['ms_per_update']:8.3f} ms per update (batch {args.batch_size}), "
-              f"compile {r['compile_s']:.1f} s", flush=True)
+              f"compile {r['compile_s']:.1f} s; kernels per loop body: {loops}", flush=True)
     if "brax_sac" in results:
         for r in results.values():
             r["time_ratio_to_brax_sac"] = r["ms_per_update"] / results["brax_sac"]["ms_per_update"]
     out = {"batch_size": args.batch_size, "updates": args.updates, "repeats": args.repeats, "n_critics": args.n_critics,
            "unroll": args.unroll, "xla_flags": os.environ.get("XLA_FLAGS", ""),
+           "prng_impl": str(jax.config.jax_default_prng_impl),
+           "threefry_gpu_kernel_lowering": bool(jax.config.jax_threefry_gpu_kernel_lowering),
            "hidden": list(args.hidden), "device": str(jax.devices()[0].device_kind), "jax": jax.__version__,
            "results": results}
     write_json(args.json, out)

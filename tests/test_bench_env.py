@@ -202,8 +202,31 @@ def test_update_cost_times_ours_and_brax_sac_on_the_same_batches_toy_cpu(tmp_pat
     for r in result["results"].values():
         assert r["finite"] and len(r["times_s"]) == 2 and _positive(r["ms_per_update"])
     assert result["results"]["brax_sac"]["time_ratio_to_brax_sac"] == 1.0
+    # RE-TD3's updates draw keys, a pair and noise in every critic update: some loop body does both kinds of work
+    loops = result["results"]["retd3"]["loop_kernels"]
+    assert any(0 < c["integer_kernels"] < c["kernels"] for c in loops), loops
     with pytest.raises(SystemExit):
         update_cost.main(["--updates", "0"])
+
+
+def test_loop_kernel_counts_tells_integer_work_from_arithmetic():
+    import jax
+    import jax.numpy as jnp
+
+    from bench.update_cost import loop_kernel_counts
+
+    def body(carry, _):
+        x, i = carry
+        return (jnp.tanh(x @ x), i * 3 + 1), None  # a float dot + elementwise; an independent integer op
+
+    def run(x, i):
+        return jax.lax.scan(body, (x, i), None, length=5)[0]
+
+    x, i = jnp.ones((8, 8)), jnp.zeros((), jnp.int32)
+    counts = loop_kernel_counts(jax.jit(run).lower(x, i).compile().as_text())
+    assert len(counts) == 1, counts
+    assert counts[0]["kernels"] >= 2 and 1 <= counts[0]["integer_kernels"] < counts[0]["kernels"], counts
+    assert loop_kernel_counts(jax.jit(lambda x: x @ x).lower(x).compile().as_text()) == []  # no loop
 
 
 def test_brax_shim_arrays_carry_the_sharding_brax_pmap_returns():
