@@ -88,5 +88,6 @@ def main(argv: list[str] | None = None) -> dict:
     write_json(args.json, result)
     return result
 
+
 if __name__ == "__main__":
     main()
