@@ -119,8 +119,8 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--compile-cache", default=str(DEFAULT_COMPILE_CACHE), metavar="DIR",
                    help=f"persistent XLA compilation cache; 'none' to compile afresh (default {DEFAULT_COMPILE_CACHE})")
     p.add_argument("--fast-compile", action="store_true",
-                   help="compile about 10 s faster on a GPU (no Triton GEMM autotuning) and train about 7%% slower: "
-                        "for short runs (docs/benchmarks.md)")
+                   help="compile faster on a GPU and train about 7%% slower: no Triton GEMM autotuning, and no "
+                        "autotuning at all for init and the evaluation; for short runs (docs/benchmarks.md)")
     p.add_argument("--no-progress", dest="progress", action="store_false", default=None, help="no progress bar")
     return p
 

@@ -479,13 +479,18 @@ def reward_curve_png(rows: list[dict[str, Any]], path: Path, title: str) -> None
 # Measured on an H100 (docs/benchmarks.md, "Compile options"): the training chunk compiles in
 # about 10 s less without XLA's Triton GEMM autotuning, and then trains about 7 % slower.
 FAST_COMPILE_OPTIONS = {"xla_gpu_enable_triton_gemm": False}
+# init runs once and the evaluation's 600 sequential small steps took the same 2.0 s with GPU
+# autotuning off as with it on (H200, docs/benchmarks.md "The 30 s goal"), so they skip autotuning
+# entirely; the training chunk keeps it, as untuned it trained 2.9 times slower.
+FAST_COMPILE_SIDE_OPTIONS = {**FAST_COMPILE_OPTIONS, "xla_gpu_autotune_level": 0}
 
 
 def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: bool = False) -> dict[str, Any]:
     """Train (or continue) the run in `run_dir`; returns the summary.
 
     Wall-clock figures count from this call, so they include building the env and compiling.
-    `fast_compile` compiles with FAST_COMPILE_OPTIONS (for short runs; the maths is the same).
+    `fast_compile` compiles the chunk with FAST_COMPILE_OPTIONS and init and the evaluation with
+    FAST_COMPILE_SIDE_OPTIONS (for short runs; the maths is the same).
     """
     launch = time.time()
     run_dir.mkdir(parents=True, exist_ok=True)
@@ -520,9 +525,9 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
         sharded = jax.device_count() > 1
         shapes = jax.block_until_ready(init(keys)) if sharded else jax.eval_shape(init, keys)
         lowered_chunk = train_chunk.lower(shapes)
-        options = FAST_COMPILE_OPTIONS if fast_compile else None
-        initialised = None if sharded else pool.submit(lambda: jax.block_until_ready(init.lower(keys).compile(options)(keys)))
-        evaluate = pool.submit(lambda: evaluate.lower(shapes.agent.actor_params, eval_keys).compile(options))
+        options, side_options = (FAST_COMPILE_OPTIONS, FAST_COMPILE_SIDE_OPTIONS) if fast_compile else (None, None)
+        initialised = None if sharded else pool.submit(lambda: jax.block_until_ready(init.lower(keys).compile(side_options)(keys)))
+        evaluate = pool.submit(lambda: evaluate.lower(shapes.agent.actor_params, eval_keys).compile(side_options))
         train_chunk = lowered_chunk.compile(options)
     pool.shutdown(wait=False)
     print(f"compiled the training chunk in {seconds['compile']:.1f} s{' (--fast-compile)' if fast_compile else ''} "

@@ -12,6 +12,7 @@ import sys
 import time
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 
@@ -146,12 +147,23 @@ def test_a_run_writes_every_artefact(finished_run):
 
 @pytest.mark.parametrize("algo, columns", [("sac", ["alpha"]), ("ddpg", []),
                                            ("ppo", ["entropy", "approx_kl", "policy_std"])])
-def test_every_baseline_trains_end_to_end_through_train_py(algo, columns, tmp_path, capsys):
+def test_every_baseline_trains_end_to_end_through_train_py(algo, columns, tmp_path, capsys, monkeypatch):
     fast = ["--fast-compile"] if algo == "ddpg" else []  # its compiler options reach XLA (CPU ignores them)
+    options_used = []
+    compile_lowered = jax.stages.Lowered.compile
+
+    def recording_compile(self, compiler_options=None, **kwargs):
+        options_used.append(compiler_options)
+        return compile_lowered(self, compiler_options, **kwargs)
+
+    monkeypatch.setattr(jax.stages.Lowered, "compile", recording_compile)
     rc = train.main(SMALL + fast + ["--algo", algo, "--total-steps", "512", "--eval-every", "256", "--checkpoint-every",
                                     "512", "--ppo-unroll-length", "16", "--logdir", str(tmp_path), "--run-name", algo])
     assert rc == 0
     assert ("(--fast-compile)" in capsys.readouterr().out) == bool(fast)
+    # init, the training chunk and the evaluation; with --fast-compile only the chunk keeps autotuning
+    expected = ([runner.FAST_COMPILE_OPTIONS] + 2 * [runner.FAST_COMPILE_SIDE_OPTIONS]) if fast else 3 * [None]
+    assert sorted(map(str, options_used)) == sorted(map(str, expected))
     run = tmp_path / algo
     with (run / "metrics.csv").open() as f:
         rows = list(csv.DictReader(f))
