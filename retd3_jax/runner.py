@@ -306,14 +306,19 @@ class Checkpoints:
         self.manager.save(step, args=self._ocp.args.StandardSave(item), force=True)
         self.manager.wait_until_finished()
 
-    def restore(self, template_ts, host_template: dict[str, float]):
+    def load(self, template_ts, host_template: dict[str, float]):
+        """Read and check the latest checkpoint against the run's shapes (arrays or ShapeDtypeStructs).
+
+        Called before anything compiles, so that a corrupt or mismatched checkpoint is an error at
+        once rather than after minutes of compilation.
+        """
         step = self.manager.latest_step()
         if step is None:
             raise RunError(f"no checkpoint in {self.manager.directory}")
-        template = self._tree(template_ts)
+        device = jax.sharding.SingleDeviceSharding(jax.devices()[0])
         abstract = jax.tree.map(
-            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None)),
-            {"state": self._flat(template), "host": {k: np.float64(v) for k, v in host_template.items()}},
+            lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype, sharding=getattr(x, "sharding", None) or device),
+            {"state": self._flat(self._tree(template_ts)), "host": {k: np.float64(v) for k, v in host_template.items()}},
         )
         try:
             item = self.manager.restore(step, args=self._ocp.args.StandardRestore(abstract))
@@ -328,14 +333,16 @@ class Checkpoints:
                 f"checkpoint {step} in {self.manager.directory} is corrupt or does not fit this run's "
                 f"networks/critics/envs ({type(e).__name__}: {str(e).splitlines()[0][:300] if str(e) else ''})"
             ) from e
-        leaves, treedef = jax.tree.flatten(template)
-        leaves = [stored.get(f"{i:05d}", x) for i, x in enumerate(leaves)]
-        tree = jax.tree.unflatten(treedef, leaves)
-        ts = template_ts.replace(agent=tree["agent"], env_state=tree["env_state"], env_steps=tree["env_steps"],
-                                 rng=tree["rng"])
+        return stored, step, {k: float(v) for k, v in item["host"].items()}
+
+    def apply(self, ts, stored: dict[str, Any]):
+        """`ts` (a freshly initialised state) with the arrays `load` read put in."""
+        leaves, treedef = jax.tree.flatten(self._tree(ts))
+        tree = jax.tree.unflatten(treedef, [stored.get(f"{i:05d}", x) for i, x in enumerate(leaves)])
+        ts = ts.replace(agent=tree["agent"], env_state=tree["env_state"], env_steps=tree["env_steps"], rng=tree["rng"])
         if self.save_buffer:
             ts = ts.replace(buffer=tree["buffer"])
-        return ts, step, {k: float(v) for k, v in item["host"].items()}
+        return ts
 
     def close(self) -> None:
         self.manager.close()
@@ -521,9 +528,13 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
     # compilation. On several devices the sharded state's layouts are known only from init's
     # output, so init runs first.
     pool = concurrent.futures.ThreadPoolExecutor(2)
+    sharded = jax.device_count() > 1
     with _timed(seconds, "compile"):
-        sharded = jax.device_count() > 1
         shapes = jax.block_until_ready(init(keys)) if sharded else jax.eval_shape(init, keys)
+    if resume:  # a bad checkpoint is refused before anything is compiled for minutes
+        with _timed(seconds, "init"):
+            stored, start_step, host = checkpoints.load(shapes, host)
+    with _timed(seconds, "compile"):
         lowered_chunk = train_chunk.lower(shapes)
         options, side_options = (FAST_COMPILE_OPTIONS, FAST_COMPILE_SIDE_OPTIONS) if fast_compile else (None, None)
         initialised = None if sharded else pool.submit(lambda: jax.block_until_ready(init.lower(keys).compile(side_options)(keys)))
@@ -532,10 +543,10 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
     pool.shutdown(wait=False)
     print(f"compiled the training chunk in {seconds['compile']:.1f} s{' (--fast-compile)' if fast_compile else ''} "
           "(init and the evaluation compile on meanwhile)")
-    with _timed(seconds, "init"):  # waiting for init's thread (sharded: init already ran); a resume's restore included
+    with _timed(seconds, "init"):  # waiting for init's thread (sharded: init already ran); a resume's load is counted here too
         ts = shapes if sharded else initialised.result()
         if resume:
-            ts, start_step, host = checkpoints.restore(ts, host)
+            ts = checkpoints.apply(ts, stored)
             print(f"resumed {run_dir} at {start_step:,} env steps")
         log = MetricsLog(run_dir, start_step if resume else None)
 

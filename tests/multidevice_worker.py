@@ -92,7 +92,9 @@ def training(out: dict) -> None:
         ckpt = Checkpoints(Path(tmp) / "checkpoints", save_buffer=True)
         ckpt.save(ts, int(np.asarray(ts.env_steps)[0]), {"wall_time": 1.0})
         saved = jax.device_get(ts)
-        restored, step, _ = ckpt.restore(init(keys), {"wall_time": 0.0})
+        template = init(keys)
+        stored, step, _ = ckpt.load(template, {"wall_time": 0.0})
+        restored = ckpt.apply(template, stored)
         ckpt.close()
     out["restore_max_diff"] = np.array(
         max(float(np.max(np.abs(np.asarray(a) - np.asarray(b)), initial=0.0))

@@ -287,9 +287,15 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path):
     assert seed0[0] == 128 and seed0[-1] == summary["env_steps"]  # none lost before the checkpoint
 
 
-def test_bad_checkpoints_are_clear_errors(finished_run, tmp_path, capsys):
+def test_bad_checkpoints_are_clear_errors(finished_run, tmp_path, capsys, monkeypatch):
     run = tmp_path / "copy"
     shutil.copytree(finished_run, run)
+
+    def no_compiling(lowered, *args, **kwargs):
+        raise AssertionError(f"compiled {lowered} before refusing the checkpoint")
+
+    # Each refusal comes before compilation, which on a GPU takes tens of seconds (and minutes here).
+    monkeypatch.setattr(jax.stages.Lowered, "compile", no_compiling)
     # Other flags than the saved run's: refused before anything loads.
     assert train.main(["--resume", str(run), "--n-critics", "3"]) == 2
     assert "incompatible" in capsys.readouterr().err
