@@ -146,6 +146,11 @@ class LaikagoWalk(Env):
         self._generator = {k: float(v) for k, v in cfg.generator.items()}
         direction = np.asarray(cfg.reward.direction, dtype=np.float32)
         self._direction = jnp.asarray(direction / np.linalg.norm(direction))
+        # Each is traced once per env and reused wherever it is called (init, the training chunk,
+        # the evaluation, under any vmap): tracing the MJX step is most of the lowering time, which
+        # no compilation cache saves (docs/benchmarks.md, "Where the compile time goes").
+        self._traced_reset = jax.jit(self._reset)
+        self._traced_step = jax.jit(self._step)
 
     # --- Brax Env API -------------------------------------------------------------------------
     @property
@@ -173,6 +178,12 @@ class LaikagoWalk(Env):
         return self._mjx_model
 
     def reset(self, rng: jax.Array) -> State:
+        return self._traced_reset(rng)
+
+    def step(self, state: State, action: jax.Array) -> State:
+        return self._traced_step(state, action)
+
+    def _reset(self, rng: jax.Array) -> State:
         rng, noise_key = jax.random.split(rng)
         noise = self._config.init_joint_noise
         joints = self._home_qpos[7:] + jax.random.uniform(noise_key, (robot.NUM_JOINTS,), minval=-noise, maxval=noise)
@@ -186,7 +197,7 @@ class LaikagoWalk(Env):
         metrics["com_height"] = data.subtree_com[self._base_body_id, 2]
         return State(data, obs, zero, zero, metrics, {"rng": rng})
 
-    def step(self, state: State, action: jax.Array) -> State:
+    def _step(self, state: State, action: jax.Array) -> State:
         cfg = self._config
         before = state.pipeline_state
         action = jnp.clip(action, -1.0, 1.0)
