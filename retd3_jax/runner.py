@@ -527,13 +527,13 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
     # loading the solver libraries' kernels (seconds on an H100), which then overlaps the chunk's
     # compilation. On several devices the sharded state's layouts are known only from init's
     # output, so init runs first.
-    pool = concurrent.futures.ThreadPoolExecutor(2)
     sharded = jax.device_count() > 1
     with _timed(seconds, "compile"):
         shapes = jax.block_until_ready(init(keys)) if sharded else jax.eval_shape(init, keys)
     if resume:  # a bad checkpoint is refused before anything is compiled for minutes
         with _timed(seconds, "init"):
             stored, start_step, host = checkpoints.load(shapes, host)
+    pool = concurrent.futures.ThreadPoolExecutor(2)
     with _timed(seconds, "compile"):
         lowered_chunk = train_chunk.lower(shapes)
         options, side_options = (FAST_COMPILE_OPTIONS, FAST_COMPILE_SIDE_OPTIONS) if fast_compile else (None, None)

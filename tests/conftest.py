@@ -4,8 +4,8 @@ Compiling the MJX env step takes tens of seconds on a CPU; the cache lets test m
 subprocesses of the kill-and-resume test reuse what another already compiled.
 
 Compilation, not running, is most of the suite's time: the tests run toy sizes. LLVM at
-optimization level 0 compiles about 1.6x faster (`bench.compile_time` at toy size on 2 cores:
-48.9 s against 30.4 s) and runs about 2x slower, a good trade at toy sizes. The maths is the
+optimization level 0 compiles about 1.6x faster (on 2 cores, `python -m bench.compile_time --num-envs 4
+--seeds 0 1 --eval-episodes 1 --buffer-size 1024 --steps-per-chunk 4`: 48.9 s against 30.4 s) and runs about 2x slower, a good trade at toy sizes. The maths is the
 same: XLA's HLO passes still run, only the backend's code generation is cheaper. Put another
 xla_backend_optimization_level in XLA_FLAGS to test at that one.
 """
