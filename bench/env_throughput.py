@@ -193,10 +193,14 @@ class _PhysicsOnlyEnv(laikago_module.LaikagoWalk):
 
 def ablation_envs(episode_length: int) -> dict[str, Any]:
     """Batched envs whose step takes the fully wrapped state (extra info keys just ride along)."""
-    from brax.envs.wrappers.training import VmapWrapper
+    from brax.envs.wrappers.training import AutoResetWrapper, EpisodeWrapper, VmapWrapper
 
+    # Brax's auto-reset restores each env's first start state instead of drawing a new one: what
+    # our FreshResetWrapper's per-step reset costs is the gap to this one.
+    fixed_starts = AutoResetWrapper(envs.FinalObsWrapper(EpisodeWrapper(VmapWrapper(envs.make("LaikagoWalk")), episode_length, 1)))
     return {
         "env_vmap_only (no episode/final-obs/auto-reset wrappers)": VmapWrapper(envs.make("LaikagoWalk")),
+        "env_fixed_starts (Brax AutoResetWrapper)": fixed_starts,
         "env_no_nonfinite_guard": envs.wrap_for_training(_NoGuardEnv(), episode_length),
         "env_no_observation": envs.wrap_for_training(_NoObsEnv(), episode_length),
         "physics_energy_only (vmap, generator ctrl)": VmapWrapper(_PhysicsOnlyEnv()),
@@ -407,9 +411,10 @@ def main(argv=None) -> dict[str, Any]:
                                ("raw", raw_rollout, (state_spec.pipeline_state,))):
             if (kind, b) not in jobs:
                 new[kind, b] = Job(f"{kind}[{b}]", fn, spec, donate=() if kind == "reset" else (0,))
-        for name, abl_env in ablations.items():
+        for name, abl_env in ablations.items():  # each from its own reset: its state may hold other keys
+            new["abl_reset", name] = Job(f"reset {name}", abl_env.reset, (keys,))
             new["abl", name] = Job(name, make_env_rollout(abl_env, args.steps, args.actions),
-                                   (state_spec, key_spec), donate=(0,))
+                                   (jax.eval_shape(abl_env.reset, keys), key_spec), donate=(0,))
         return new
 
     prepare("main", build_main)
@@ -490,10 +495,11 @@ def main(argv=None) -> dict[str, Any]:
         try:
             prepare("profile", build_profile)
             rng, kr, ka = jax.random.split(rng, 3)
-            state = jax.block_until_ready(jobs["reset", b].compiled(jax.random.split(kr, b)))
+            reset_keys = jax.random.split(kr, b)
+            state = jax.block_until_ready(jobs["reset", b].compiled(reset_keys))
             named = {"env (wrapped, as in the table)": (jobs["env", b], (jax.tree.map(jnp.copy, state), ka))}
             for name in ablations:
-                named[name] = (jobs["abl", name], (jax.tree.map(jnp.copy, state), ka))
+                named[name] = (jobs["abl", name], (jobs["abl_reset", name].compiled(reset_keys), ka))
             named["raw mjx.step"] = (jobs["raw", b], (jax.tree.map(jnp.copy, state.pipeline_state),))
             del state
             entries, carry = run_pair(named, b)

@@ -137,9 +137,18 @@ def trajectory_generator(t, params, xp=np):
     return xp.asarray(INIT_SDK_ANGLES) + delta
 
 
+# roll^2 + pitch^2 where the paper's r_o reaches 0 (tan = 1), half way to its pole at pi / 0.32 = 9.8.
+ORIENTATION_TILT2_FLOOR = 0.25 * np.pi / 0.16
+
+
 def orientation_reward(roll, pitch, xp=np):
-    """The paper's r_o = 1 - tan(0.16 * (roll^2 + pitch^2)); finite only while the robot is upright."""
-    return 1.0 - xp.tan(0.16 * (roll**2 + pitch**2))
+    """The paper's r_o = 1 - tan(0.16 * (roll^2 + pitch^2)), held at 0 beyond ORIENTATION_TILT2_FLOOR.
+
+    Live robots never get there (the fall rule ends an episode first, and LaikagoWalk refuses a
+    max_tilt that would allow it); the floor is for the step that ends one: a single step can tip a
+    robot far past the limit, and past the pole tan turns hugely positive (rpy reaches 12.3 rad^2).
+    """
+    return 1.0 - xp.tan(0.16 * xp.minimum(roll**2 + pitch**2, ORIENTATION_TILT2_FLOOR))
 
 
 def along_across(direction, xy, xp=np):

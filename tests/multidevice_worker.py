@@ -124,16 +124,7 @@ def exact_update(out: dict) -> None:
     cfg = AgentConfig(hidden=(16, 16), batch_size=b, buffer_capacity=1000, target_noise=0.0, policy_delay=1)
     state = init_agent(jax.random.PRNGKey(3), obs_dim, act_dim, cfg)
     rng = np.random.default_rng(0)
-    batches = [
-        Transition(
-            obs=rng.standard_normal((b, obs_dim)).astype(np.float32),
-            action=rng.uniform(-1, 1, (b, act_dim)).astype(np.float32),
-            reward=rng.standard_normal(b).astype(np.float32),
-            next_obs=rng.standard_normal((b, obs_dim)).astype(np.float32),
-            terminated=(rng.uniform(size=b) < 0.3).astype(np.float32),
-        )
-        for _ in range(3)
-    ]
+    batches = [random_batch(rng, b, obs_dim, act_dim) for _ in range(3)]
 
     def steps(state, batches, axis_name=None):
         metrics = []
@@ -143,20 +134,9 @@ def exact_update(out: dict) -> None:
         return state, metrics
 
     ref_state, ref_metrics = jax.jit(steps)(state, batches)
-    mesh = Mesh(np.asarray(jax.devices()), (DEVICE_AXIS,))
     for check_vma in (True, False):
-        sharded = jax.jit(
-            jax.shard_map(
-                lambda s, bs: steps(s, bs, DEVICE_AXIS),
-                mesh=mesh, in_specs=(P(), P(DEVICE_AXIS)), out_specs=P(), check_vma=check_vma,
-            )
-        )
-        got_state, got_metrics = sharded(state, batches)
-        diffs = [
-            float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
-            for a, b in zip(jax.tree.leaves((ref_state, ref_metrics)), jax.tree.leaves((got_state, got_metrics)))
-        ]
-        out[f"update_vma{check_vma}/max_diff"] = np.array(max(diffs))
+        got_state, got_metrics = data_parallel(steps, check_vma)(state, batches)
+        out[f"update_vma{check_vma}/max_diff"] = np.array(max_abs_diff((ref_state, ref_metrics), (got_state, got_metrics)))
         out[f"update_vma{check_vma}/spread"] = np.array(shard_spread(got_state))
     moved = [
         float(np.max(np.abs(np.asarray(a) - np.asarray(b))))
@@ -165,6 +145,49 @@ def exact_update(out: dict) -> None:
     ]
     out["update/param_change"] = np.array(min(moved))  # every leaf really moved: the check has teeth
     out["update/critic_loss"] = np.array([float(m["critic_loss"]) for m in ref_metrics])
+
+
+def sac_temperature_update(out: dict) -> None:
+    """SAC with a learnt temperature, data parallel: every device holds the same share of the batch.
+
+    SAC samples its actions from the agent's (replicated) key, so devices with different shares
+    would not reproduce the whole-batch draw; with equal shares each device computes the
+    single-device update on that share, and the pmean of equal gradients is that gradient. Adam's
+    first moment of log_alpha (in the state compared) catches a gradient summed over devices.
+    """
+    n_dev, b = jax.device_count(), 16
+    cfg = AgentConfig(algo="sac", n_critics=2, auto_alpha=True, hidden=(16, 16), batch_size=b, buffer_capacity=1000, policy_delay=1)
+    state = init_agent(jax.random.PRNGKey(4), 3, 2, cfg)
+    share = random_batch(np.random.default_rng(2), b, 3, 2)
+    ref_state, _ = jax.jit(update)(state, share)
+    tiled = jax.tree.map(lambda x: np.concatenate([x] * n_dev), share)
+    for check_vma in (True, False):
+        got_state, _ = data_parallel(update, check_vma)(state, tiled)
+        out[f"sac_vma{check_vma}/max_diff"] = np.array(max_abs_diff(ref_state, got_state))
+    out["sac/log_alpha_change"] = np.array(abs(float(ref_state.log_alpha) - float(state.log_alpha)))
+
+
+def random_batch(rng: np.random.Generator, b: int, obs_dim: int, act_dim: int) -> Transition:
+    return Transition(
+        obs=rng.standard_normal((b, obs_dim)).astype(np.float32),
+        action=rng.uniform(-1, 1, (b, act_dim)).astype(np.float32),
+        reward=rng.standard_normal(b).astype(np.float32),
+        next_obs=rng.standard_normal((b, obs_dim)).astype(np.float32),
+        terminated=(rng.uniform(size=b) < 0.3).astype(np.float32),
+    )
+
+
+def data_parallel(fn, check_vma: bool):
+    """jit(shard_map(fn)): agent state replicated, batch split over all devices, result replicated."""
+    mesh = Mesh(np.asarray(jax.devices()), (DEVICE_AXIS,))
+    return jax.jit(jax.shard_map(
+        lambda s, batch: fn(s, batch, axis_name=DEVICE_AXIS),
+        mesh=mesh, in_specs=(P(), P(DEVICE_AXIS)), out_specs=P(), check_vma=check_vma,
+    ))
+
+
+def max_abs_diff(want, got) -> float:
+    return max(float(np.max(np.abs(np.asarray(a) - np.asarray(b)))) for a, b in zip(jax.tree.leaves(want), jax.tree.leaves(got)))
 
 
 def divisibility_errors(out: dict) -> None:
@@ -188,6 +211,7 @@ def main() -> None:
     training(out)
     if jax.device_count() > 1:
         exact_update(out)
+        sac_temperature_update(out)
         divisibility_errors(out)
     np.savez(sys.argv[1], **out)
 

@@ -167,6 +167,36 @@ def test_truncation_at_600_steps_and_auto_reset_keeps_final_obs(gait):
     assert gait["steps"][last + 1, 0] == 1  # the new episode counts from one
 
 
+def test_auto_reset_draws_a_new_start_state_for_every_episode(rollout, env):
+    """Each episode starts from its own joint noise, not from the env's first start (Brax's AutoResetWrapper)."""
+    trace = jax.tree.map(np.asarray, rollout(jax.random.PRNGKey(3), -jnp.ones((300, NUM_ENVS, 12))))
+    starts = [trace["obs"][t, e] for t, e in zip(*np.nonzero(trace["done"]))]
+    assert len(starts) > 2 * NUM_ENVS  # the all -1 action falls again and again
+    noise = env.config.init_joint_noise
+    reference = np.asarray(jax.jit(env.reset)(jax.random.PRNGKey(0)).obs)
+    for start in starts:
+        # A start state: at the home base pose, joints within the start noise of home, at rest.
+        np.testing.assert_allclose(start[28:31], reference[28:31], atol=1e-6)
+        assert np.max(np.abs(start[:12] - reference[:12])) <= 2 * noise + 1e-5
+        np.testing.assert_array_equal(start[12:24], 0.0)
+    joints = np.stack([s[:12] for s in starts])
+    # Distinct draws: no two episodes share a start.
+    gaps = np.abs(joints[:, None] - joints[None]).max(axis=-1) + np.eye(len(joints))
+    assert gaps.min() > 1e-4, gaps.min()
+
+
+def test_positions_only_reset_steps_exactly_like_a_full_forward(single, env):
+    """The reset computes kinematics only; mjx.step must not depend on what mjx.forward would add."""
+    reset, step = single
+    state = reset(jax.random.PRNGKey(11))
+    full = state.replace(pipeline_state=mjx.forward(env.mjx_model, state.pipeline_state))
+    actions = jax.random.uniform(jax.random.PRNGKey(12), (5, 12), minval=-1, maxval=1)
+    for action in actions:
+        state, full = step(state, action), step(full, action)
+        np.testing.assert_array_equal(np.asarray(state.obs), np.asarray(full.obs))
+        assert float(state.reward) == float(full.reward)
+
+
 def test_a_fall_terminates_without_truncation(rollout):
     trace = jax.tree.map(np.asarray, rollout(jax.random.PRNGKey(1), -jnp.ones((HORIZON, NUM_ENVS, 12))))
     first = np.argmax(trace["done"], axis=0)
@@ -227,6 +257,13 @@ def test_tilt_terminates_far_before_the_orientation_pole(single, env):
     # Everywhere a live robot can be, r_o stays bounded and below its upright value.
     edge = env.config.termination.max_tilt
     assert 0.0 < robot.orientation_reward(edge, edge) < 1.0
+    # The step that ends upside down (past the pole at roll^2 + pitch^2 = 9.8) earns r_o = 0, not tan's
+    # huge positive values.
+    for roll, pitch in ((3.1, 0.0), (3.1, 1.5), (2.3, 0.5)):
+        assert robot.orientation_reward(roll, pitch) == pytest.approx(0.0, abs=1e-6)
+    flipped = np.array([np.cos(3.05 / 2), np.sin(3.05 / 2), 0, 0])
+    out = step(state.replace(pipeline_state=state.pipeline_state.replace(qpos=state.pipeline_state.qpos.at[3:7].set(flipped))), jnp.zeros(12))
+    assert float(out.done) == 1.0 and abs(float(out.metrics["reward_orientation"])) < 1e-6
 
 
 def test_reward_terms_and_fall_rule_shared_by_both_simulators():

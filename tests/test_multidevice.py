@@ -130,6 +130,14 @@ def test_data_parallel_update_is_the_whole_batch_update(runs):
         assert float(two[f"update_vma{check_vma}/spread"]) == 0.0
 
 
+def test_data_parallel_sac_temperature_step_is_the_single_device_step(runs):
+    """The learnt temperature's gradient is averaged over devices, not summed (check_vma casts included)."""
+    two = runs[2]
+    assert float(two["sac/log_alpha_change"]) > 1e-5
+    for check_vma in (True, False):
+        assert float(two[f"sac_vma{check_vma}/max_diff"]) < 1e-6, check_vma
+
+
 def test_sizes_that_do_not_divide_by_the_devices_are_refused(runs):
     for name in ("num_envs", "batch_size", "buffer_capacity"):
         message = str(runs[2][f"error/{name}"])

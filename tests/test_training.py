@@ -51,7 +51,7 @@ def by_env(buf, n_steps):
 
 
 def test_training_improves_return_on_point_mass(run):
-    key = jax.random.PRNGKey(123)  # fresh start/goal pairs, not the training envs' fixed resets
+    key = jax.random.PRNGKey(123)  # start/goal pairs of the evaluation's own key
     before = evaluate(BASE_ENV, run["initial_agent"].actor_params, key, NUM_EVAL, EPISODE_LENGTH)
     after = evaluate(POINT_MASS, run["ts"].agent.actor_params, key, NUM_EVAL, EPISODE_LENGTH)
     # Untrained it drifts and rarely reaches the goal (return ~ 0); reaching it is worth ~ distance / 0.1 + 1.
@@ -110,21 +110,26 @@ def test_episode_stats_are_exact(run):
     b = by_env(run["ts"].buffer, steps)
     returns = [[] for _ in range(NUM_CHUNKS)]
     lengths = [[] for _ in range(NUM_CHUNKS)]
-    truncated = 0
+    truncated = restarts = 0
     for e in range(CONFIG.num_envs):
         ret, length = 0.0, 0
         for t in range(steps):
             ret, length = ret + float(b["reward"][e, t, 0]), length + 1
             ended = bool(b["terminated"][e, t, 0]) or length == EPISODE_LENGTH
-            if t + 1 < steps:  # auto-reset: the next step starts from the env's first observation
-                expected_next = b["obs"][e, 0] if ended else b["next_obs"][e, t]
-                np.testing.assert_allclose(b["obs"][e, t + 1], expected_next, atol=1e-6)
+            if t + 1 < steps and not ended:
+                np.testing.assert_allclose(b["obs"][e, t + 1], b["next_obs"][e, t], atol=1e-6)
+            elif t + 1 < steps:  # auto-reset: a freshly drawn start (pos and goal in [-0.8, 0.8]^2)
+                start = b["obs"][e, t + 1]
+                pos, goal = start[:2], start[:2] + start[2:]
+                assert np.all(np.abs(pos) <= 0.8 + 1e-6) and np.all(np.abs(goal) <= 0.8 + 1e-6)
+                assert not np.allclose(start, b["obs"][e, 0]), "an episode restarted from the env's first start"
+                restarts += 1
             if ended:
                 truncated += not b["terminated"][e, t, 0]
                 returns[t // CONFIG.steps_per_chunk].append(ret)
                 lengths[t // CONFIG.steps_per_chunk].append(length)
                 ret, length = 0.0, 0
-    assert truncated > 0  # the time limit was exercised, not only terminations
+    assert truncated > 0 and restarts > CONFIG.num_envs  # time limits and terminations, several per env
     for c, m in enumerate(run["history"]):
         assert int(m["episodes"]) == len(returns[c])
         np.testing.assert_allclose(m["episode_return"], np.mean(returns[c]), rtol=1e-4, atol=1e-4)
@@ -132,6 +137,21 @@ def test_episode_stats_are_exact(run):
         chunk_rewards = b["reward"][:, c * CONFIG.steps_per_chunk : (c + 1) * CONFIG.steps_per_chunk]
         np.testing.assert_allclose(m["reward_per_step"], chunk_rewards.mean(), rtol=1e-4, atol=1e-6)
         assert 0.0 <= m["episode_sum/success"] <= 1.0 and np.isfinite(m["step/distance"])
+
+
+def test_learning_pauses_until_the_buffer_refills_after_a_resume_without_it(run):
+    """A checkpoint saved without --save-buffer restores all but the buffer: no update may sample the
+    empty buffer, and learning restarts in the iteration where it holds learn_from transitions again."""
+    init, train_chunk = make_train_fns(POINT_MASS, CONFIG)
+    trained = jax.tree.map(jnp.copy, run["ts"])  # train_chunk donates its input; the fixture's stays valid
+    ts = trained.replace(buffer=init(jax.random.PRNGKey(1)).buffer)
+    updates_before = int(ts.agent.step)
+    ts, _ = train_chunk(ts)
+    learn_from = max(CONFIG.learning_starts, CONFIG.agent.batch_size)
+    idle = -(-learn_from // CONFIG.num_envs) - 1  # iterations whose buffer is still short of learn_from
+    assert 0 < idle < CONFIG.steps_per_chunk
+    assert int(ts.agent.step) - updates_before == (CONFIG.steps_per_chunk - idle) * CONFIG.updates_per_step
+    assert int(ts.buffer.size) == CONFIG.steps_per_chunk * CONFIG.num_envs
 
 
 def test_multi_seed_vmapped_run_matches_single_seed(run):

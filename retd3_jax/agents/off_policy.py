@@ -348,9 +348,10 @@ def _temperature_step(state, nets, actor_params, batch, key, alpha_tx, axis_name
     def loss(log_alpha):
         return jnp.mean(jnp.exp(log_alpha) * entropy_gap)
 
-    grad = jax.grad(loss)(state.log_alpha)
-    if axis_name is not None:
-        grad = jax.lax.pmean(grad, axis_name)
+    if axis_name is None:
+        grad = jax.grad(loss)(state.log_alpha)
+    else:
+        grad = jax.lax.pmean(jax.grad(loss)(_local_params(state.log_alpha, batch, axis_name)), axis_name)
     updates, alpha_opt_state = alpha_tx.update(grad, state.alpha_opt_state, state.log_alpha)
     return state.replace(log_alpha=optax.apply_updates(state.log_alpha, updates), alpha_opt_state=alpha_opt_state)
 

@@ -116,8 +116,8 @@ def _validate(config: config_dict.ConfigDict) -> None:
     if config.action_scale < 0 or config.init_joint_noise < 0:
         raise ValueError("LaikagoWalk 'action_scale' and 'init_joint_noise' must be >= 0")
     # tan(0.16 * (roll^2 + pitch^2)) has its pole at roll^2 + pitch^2 = pi / 0.32 = 9.8; a fall must
-    # end the episode long before the orientation reward can blow up.
-    if 2 * config.termination.max_tilt**2 >= 0.5 * np.pi / 0.32:
+    # end the episode before the orientation reward reaches the floor that keeps it off the pole.
+    if 2 * config.termination.max_tilt**2 >= robot.ORIENTATION_TILT2_FLOOR:
         raise ValueError(
             f"termination.max_tilt={config.termination.max_tilt} rad lets the orientation reward approach its pole"
         )
@@ -190,7 +190,10 @@ class LaikagoWalk(Env):
         joints = jnp.clip(joints, self._joint_lower, self._joint_upper)
         qpos = self._home_qpos.at[7:].set(joints)
         data = mjx.make_data(self._mjx_model, impl="jax").replace(qpos=qpos, ctrl=joints)
-        data = mjx.forward(self._mjx_model, data)
+        # Positions only (no collision, no constraint solve): auto-reset runs this every control step
+        # in every env, and mjx.step recomputes the rest from qpos/qvel (tests/test_env.py checks the
+        # trajectory equals one started from a full mjx.forward).
+        data = mjx.com_pos(self._mjx_model, mjx.kinematics(self._mjx_model, data))
         zero = jnp.zeros(())
         obs = self._observation(data, jnp.zeros(3))
         metrics = {name: zero for name in METRIC_NAMES}
