@@ -503,6 +503,23 @@ def test_sac_target_and_actor_loss_against_numpy():
     assert np.isclose(float(new.log_alpha), np.log(0.3))  # fixed temperature stays fixed
 
 
+@pytest.mark.parametrize("algo, n_critics", [("ddpg", 1), ("td3", 2), ("retd3", 4)])
+def test_exploration_is_the_policy_plus_gaussian_noise_clipped_to_the_box(algo, n_critics):
+    """What the deterministic learners store after learning_starts: clip(pi(s) + N(0, 0.1), -1, 1)."""
+    params = make_state(n_critics=n_critics, algo=algo).actor_params
+    obs = np.repeat(np.random.default_rng(16).standard_normal((1, OBS)).astype(np.float32), 40_000, axis=0)
+    pi = np.asarray(jax.jit(act_deterministic)(params, obs[:1]))[0]
+    assert np.all(np.abs(pi) < 0.8)  # far enough inside the box that clipping at 0.1 noise is negligible
+    explore = jax.jit(off_policy.explore, static_argnums=0)
+    config = AgentConfig(**SMALL, algo=algo, n_critics=n_critics)
+    assert config.exploration_noise == 0.1  # TD3's usual value, the paper's
+    noise = np.asarray(explore(config, params, obs, jax.random.PRNGKey(3))) - pi
+    np.testing.assert_allclose(noise.mean(axis=0), 0.0, atol=0.003)
+    np.testing.assert_allclose(noise.std(axis=0), 0.1, rtol=0.02)
+    wide = np.asarray(explore(AgentConfig(**SMALL, algo=algo, n_critics=n_critics, exploration_noise=2.0), params, obs, jax.random.PRNGKey(4)))
+    assert np.abs(wide).max() == 1.0 and np.mean(np.abs(wide) == 1.0) > 0.4  # clipped to the box, not squashed
+
+
 def test_sac_deterministic_action_is_the_plain_actor_on_the_same_params():
     # Evaluation and the policy-file export read a SAC actor as an `Actor`: tanh of the mean path.
     params = make_state(n_critics=2, algo="sac").actor_params
