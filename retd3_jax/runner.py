@@ -57,6 +57,7 @@ REPLAY_RATIO = 16  # parallel preset: gradient samples per collected transition
 PARALLEL_CRITIC_LR = 3e-4
 PARALLEL_TOTAL_STEPS = 5_000_000
 EVALUATIONS_PER_RUN = 10  # default eval_every = total_steps / 10 (an H100 evaluation takes ~2.5 s)
+INT32_MAX = 2**31 - 1
 CHECKPOINTS_PER_RUN = 10  # default checkpoint_every = total_steps / 10
 
 
@@ -155,6 +156,13 @@ def validate(cfg: dict[str, Any]) -> None:
                          f"critic(s), got {cfg['n_critics']}")
     if not cfg["alpha"] > 0:
         raise ValueError(f"{flag('alpha')} must be > 0, got {cfg['alpha']!r}")
+    # The device counts env steps and gradient updates in int32 (JAX's default without x64), and a
+    # run may overshoot total_steps by up to one chunk.
+    counted_steps = cfg["total_steps"] + cfg["num_envs"] * cfg["steps_per_chunk"]
+    counted_updates = (cfg["total_steps"] // cfg["num_envs"] + cfg["steps_per_chunk"]) * cfg["updates_per_step"]
+    if max(counted_steps, counted_updates) > INT32_MAX:
+        raise ValueError(f"{flag('total_steps')} {cfg['total_steps']} is too large: env steps and gradient updates "
+                         f"are counted in int32 on the device, at most {INT32_MAX} including the last chunk")
     if cfg["batch_size"] > cfg["buffer_size"]:
         raise ValueError(f"{flag('batch_size')} {cfg['batch_size']} is larger than {flag('buffer_size')} {cfg['buffer_size']}")
     if cfg["num_envs"] > cfg["buffer_size"]:

@@ -33,6 +33,7 @@ SMALL = [
     [
         (["--num-envs", "0"], "--num-envs"),
         (["--total-steps", "-5"], "--total-steps"),
+        (["--total-steps", "2200000000"], "--total-steps"),  # beyond the device's int32 step counter
         (["--n-critics", "1"], "--n-critics"),
         (["--algo", "ppo2"], "--algo"),
         (["--batch-size", "512", "--buffer-size", "256"], "--batch-size"),
