@@ -339,7 +339,8 @@ class Checkpoints:
         except Exception as e:  # orbax raises many types for unreadable or mismatched files
             raise RunError(
                 f"checkpoint {step} in {self.manager.directory} is corrupt or does not fit this run's "
-                f"networks/critics/envs ({type(e).__name__}: {str(e).splitlines()[0][:300] if str(e) else ''})"
+                f"networks/critics/envs ({type(e).__name__}: {str(e).splitlines()[0][:300] if str(e) else ''}); "
+                f"checkpoints written before 2026-12-20 (env state without info['reset_rng']) no longer resume"
             ) from e
         return stored, step, {k: float(v) for k, v in item["host"].items()}
 

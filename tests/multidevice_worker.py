@@ -25,11 +25,10 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from toy_envs import TOY_EPISODE_LENGTH as EPISODE_LENGTH  # noqa: E402
 from toy_envs import TOY_NUM_CHUNKS as NUM_CHUNKS  # noqa: E402
 from toy_envs import TOY_NUM_EVAL as NUM_EVAL  # noqa: E402
-from toy_envs import count_primitive, toy_point_mass, toy_train_config  # noqa: E402
+from toy_envs import count_primitive, random_transitions, toy_point_mass, toy_train_config  # noqa: E402
 
 from retd3_jax.agents import AgentConfig  # noqa: E402
 from retd3_jax.agents.off_policy import init_agent, update  # noqa: E402
-from retd3_jax.agents.replay import Transition  # noqa: E402
 from retd3_jax.training import DEVICE_AXIS, TrainConfig, make_evaluate, make_multi_seed  # noqa: E402
 
 BASE_ENV, POINT_MASS = toy_point_mass()
@@ -124,7 +123,7 @@ def exact_update(out: dict) -> None:
     cfg = AgentConfig(hidden=(16, 16), batch_size=b, buffer_capacity=1000, target_noise=0.0, policy_delay=1)
     state = init_agent(jax.random.PRNGKey(3), obs_dim, act_dim, cfg)
     rng = np.random.default_rng(0)
-    batches = [random_batch(rng, b, obs_dim, act_dim) for _ in range(3)]
+    batches = [random_transitions(rng, b, obs_dim, act_dim) for _ in range(3)]
 
     def steps(state, batches, axis_name=None):
         metrics = []
@@ -158,23 +157,13 @@ def sac_temperature_update(out: dict) -> None:
     n_dev, b = jax.device_count(), 16
     cfg = AgentConfig(algo="sac", n_critics=2, auto_alpha=True, hidden=(16, 16), batch_size=b, buffer_capacity=1000, policy_delay=1)
     state = init_agent(jax.random.PRNGKey(4), 3, 2, cfg)
-    share = random_batch(np.random.default_rng(2), b, 3, 2)
+    share = random_transitions(np.random.default_rng(2), b, 3, 2)
     ref_state, _ = jax.jit(update)(state, share)
     tiled = jax.tree.map(lambda x: np.concatenate([x] * n_dev), share)
     for check_vma in (True, False):
         got_state, _ = data_parallel(update, check_vma)(state, tiled)
         out[f"sac_vma{check_vma}/max_diff"] = np.array(max_abs_diff(ref_state, got_state))
     out["sac/log_alpha_change"] = np.array(abs(float(ref_state.log_alpha) - float(state.log_alpha)))
-
-
-def random_batch(rng: np.random.Generator, b: int, obs_dim: int, act_dim: int) -> Transition:
-    return Transition(
-        obs=rng.standard_normal((b, obs_dim)).astype(np.float32),
-        action=rng.uniform(-1, 1, (b, act_dim)).astype(np.float32),
-        reward=rng.standard_normal(b).astype(np.float32),
-        next_obs=rng.standard_normal((b, obs_dim)).astype(np.float32),
-        terminated=(rng.uniform(size=b) < 0.3).astype(np.float32),
-    )
 
 
 def data_parallel(fn, check_vma: bool):

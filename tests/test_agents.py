@@ -6,10 +6,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from toy_envs import random_transitions
 
 from retd3_jax.agents import networks, off_policy
 from retd3_jax.agents.off_policy import AgentConfig, act, act_deterministic, init_agent, update
-from retd3_jax.agents.replay import Transition
 
 OBS, ACT, B = 3, 2, 64
 SMALL = dict(hidden=(16, 16), batch_size=B, buffer_capacity=1000)
@@ -75,14 +75,7 @@ def np_sac_sample(params, obs, eps):
 
 
 def make_batch(seed, b=B):
-    rng = np.random.default_rng(seed)
-    return Transition(
-        obs=rng.standard_normal((b, OBS)).astype(np.float32),
-        action=rng.uniform(-1, 1, (b, ACT)).astype(np.float32),
-        reward=rng.standard_normal(b).astype(np.float32),
-        next_obs=rng.standard_normal((b, OBS)).astype(np.float32),
-        terminated=(rng.uniform(size=b) < 0.3).astype(np.float32),
-    )
+    return random_transitions(np.random.default_rng(seed), b, OBS, ACT)
 
 
 _jit_update = jax.jit(update)
@@ -509,7 +502,7 @@ def test_exploration_is_the_policy_plus_gaussian_noise_clipped_to_the_box(algo, 
     params = make_state(n_critics=n_critics, algo=algo).actor_params
     obs = np.repeat(np.random.default_rng(16).standard_normal((1, OBS)).astype(np.float32), 40_000, axis=0)
     pi = np.asarray(jax.jit(act_deterministic)(params, obs[:1]))[0]
-    assert np.all(np.abs(pi) < 0.8)  # far enough inside the box that clipping at 0.1 noise is negligible
+    assert np.all(np.abs(pi) < 0.6)  # 4 noise std inside the box: clipping at 0.1 noise is negligible
     explore = jax.jit(off_policy.explore, static_argnums=0)
     config = AgentConfig(**SMALL, algo=algo, n_critics=n_critics)
     assert config.exploration_noise == 0.1  # TD3's usual value, the paper's

@@ -189,7 +189,7 @@ def test_positions_only_reset_steps_exactly_like_a_full_forward(single, env):
     """The reset computes kinematics only; mjx.step must not depend on what mjx.forward would add."""
     reset, step = single
     state = reset(jax.random.PRNGKey(11))
-    full = state.replace(pipeline_state=mjx.forward(env.mjx_model, state.pipeline_state))
+    full = state.replace(pipeline_state=jax.jit(mjx.forward)(env.mjx_model, state.pipeline_state))
     actions = jax.random.uniform(jax.random.PRNGKey(12), (5, 12), minval=-1, maxval=1)
     for action in actions:
         state, full = step(state, action), step(full, action)

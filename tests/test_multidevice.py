@@ -16,9 +16,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 from jax.sharding import PartitionSpec as P
+from toy_envs import random_transitions
 
 from retd3_jax.agents.off_policy import AgentConfig, init_agent, update
-from retd3_jax.agents.replay import Transition
 
 WORKER = Path(__file__).with_name("multidevice_worker.py")
 TIMEOUT_S = 900
@@ -157,14 +157,7 @@ def test_update_with_axis_name_under_vmap_matches_the_whole_batch():
     obs_dim, act_dim, b = 3, 2, 32
     cfg = AgentConfig(hidden=(16, 16), batch_size=b, buffer_capacity=1000, target_noise=0.0, policy_delay=1)
     state = init_agent(jax.random.PRNGKey(5), obs_dim, act_dim, cfg)
-    rng = np.random.default_rng(1)
-    batch = Transition(
-        obs=rng.standard_normal((b, obs_dim)).astype(np.float32),
-        action=rng.uniform(-1, 1, (b, act_dim)).astype(np.float32),
-        reward=rng.standard_normal(b).astype(np.float32),
-        next_obs=rng.standard_normal((b, obs_dim)).astype(np.float32),
-        terminated=(rng.uniform(size=b) < 0.3).astype(np.float32),
-    )
+    batch = random_transitions(np.random.default_rng(1), b, obs_dim, act_dim)
     want_state, want = jax.jit(update)(state, batch)
     shares = jax.tree.map(lambda x: x.reshape(4, b // 4, *x.shape[1:]), batch)
     split = jax.jit(jax.vmap(lambda s, x: update(s, x, axis_name="shares"), in_axes=(None, 0), axis_name="shares"))

@@ -235,7 +235,7 @@ def seed(tree, i):
 
 
 def test_ppo_improves_return_on_point_mass(toy_run):
-    key = jax.random.PRNGKey(123)  # fresh start/goal pairs, not the training envs' fixed resets
+    key = jax.random.PRNGKey(123)  # start/goal pairs of the evaluation's own key
     for i in range(len(SEEDS)):
         before = evaluate(BASE_ENV, seed(toy_run["initial"].agent.actor_params, i), key, NUM_EVAL, EPISODE_LENGTH)
         after = evaluate(BASE_ENV, seed(toy_run["ts"].agent.actor_params, i), key, NUM_EVAL, EPISODE_LENGTH)

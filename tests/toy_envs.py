@@ -1,13 +1,14 @@
 """A tiny pure-JAX env with the brax Env API, for fast CPU tests of the training loop.
 
-Its dynamic state lives in `pipeline_state` because brax's AutoResetWrapper
-restores only `pipeline_state` and `obs` on reset.
+Its dynamic state lives in `pipeline_state` because the auto-reset
+(`retd3_jax.envs.FreshResetWrapper`) replaces only `pipeline_state` and `obs` on reset.
 """
 
 from __future__ import annotations
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 from brax.envs.base import Env, State
 
 
@@ -106,3 +107,16 @@ def count_primitive(jaxpr, name: str) -> int:
                 if hasattr(sub, "eqns"):
                     n += count_primitive(sub, name)
     return n
+
+
+def random_transitions(rng: np.random.Generator, b: int, obs_dim: int, act_dim: int):
+    """A replay batch of b random transitions (about 30% terminal), NumPy leaves."""
+    from retd3_jax.agents.replay import Transition
+
+    return Transition(
+        obs=rng.standard_normal((b, obs_dim)).astype(np.float32),
+        action=rng.uniform(-1, 1, (b, act_dim)).astype(np.float32),
+        reward=rng.standard_normal(b).astype(np.float32),
+        next_obs=rng.standard_normal((b, obs_dim)).astype(np.float32),
+        terminated=(rng.uniform(size=b) < 0.3).astype(np.float32),
+    )

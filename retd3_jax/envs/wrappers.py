@@ -59,7 +59,8 @@ class FreshResetWrapper(Wrapper):
 
     def step(self, state: State, action: jax.Array) -> State:
         info = dict(state.info)
-        info["steps"] = jnp.where(state.done, jnp.zeros_like(info["steps"]), info["steps"])
+        if "steps" in info:  # EpisodeWrapper's count starts again with the new episode
+            info["steps"] = jnp.where(state.done, jnp.zeros_like(info["steps"]), info["steps"])
         state = self.env.step(state.replace(done=jnp.zeros_like(state.done), info=info), action)
         keys = jax.vmap(jax.random.split)(state.info["reset_rng"])
         fresh = self.env.reset(keys[:, 1])
