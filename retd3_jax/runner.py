@@ -57,8 +57,8 @@ REPLAY_RATIO = 16  # parallel preset: gradient samples per collected transition
 PARALLEL_CRITIC_LR = 3e-4
 PARALLEL_TOTAL_STEPS = 5_000_000
 EVALUATIONS_PER_RUN = 10  # default eval_every = total_steps / 10 (an H100 evaluation takes ~2.5 s)
-INT32_MAX = 2**31 - 1
 CHECKPOINTS_PER_RUN = 10  # default checkpoint_every = total_steps / 10
+INT32_MAX = 2**31 - 1  # the device's step and update counters (JAX without x64)
 
 
 class RunError(RuntimeError):

@@ -75,14 +75,17 @@ class FreshResetWrapper(Wrapper):
         return state.replace(pipeline_state=pipeline_state, obs=obs, info=info)
 
 
-def wrap_for_training(env: Env, episode_length: int) -> Env:
-    """Vmap -> episode limit -> keep final obs -> fresh auto-reset (reset with a (B, 2) key batch)."""
+def wrap_for_training(env: Env, episode_length: int, auto_reset: type[Wrapper] = FreshResetWrapper) -> Env:
+    """Vmap -> episode limit -> keep final obs -> auto-reset (reset with a (B, 2) key batch).
+
+    `auto_reset` is for benchmarks that compare against Brax's `AutoResetWrapper`.
+    """
     if episode_length <= 0:
         raise ValueError(f"episode_length must be positive, got {episode_length}")
     env = VmapWrapper(env)
     env = EpisodeWrapper(env, episode_length, action_repeat=1)
     env = FinalObsWrapper(env)
-    return FreshResetWrapper(env)
+    return auto_reset(env)
 
 
 def terminated(state: State) -> jax.Array:
