@@ -458,7 +458,7 @@ def gait_figures(runs: Sequence[Run], out: Path, data: dict[str, Any], steps: Se
     with render.OffscreenRenderer() as renderer:
         for run in runs:
             seed = run.seeds[0]
-            key = render.eval_key(run.seeds, seed, int(run.config["eval_episodes"]))
+            key = render.eval_key(seed, int(run.config["eval_episodes"]))
             folder = out / "gait" / run.name
             entry: dict[str, Any] = {"seed": seed, "snapshots": {}}
             available = snapshot_steps(run.path, seed)

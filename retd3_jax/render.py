@@ -61,19 +61,15 @@ class Rollout:
         return float(self.rewards.sum())
 
 
-def eval_key(run_seeds: Sequence[int], seed: int, num_episodes: int, episode: int = 0):
+def eval_key(seed: int, num_episodes: int, episode: int = 0):
     """The PRNG key of evaluation episode `episode` (of `num_episodes`, the run's eval_episodes) of
-    seed `seed` in a run trained on `run_seeds`.
-
-    `retd3_jax.runner.evaluation_key`, split over the seeds, each split over the episodes (the
-    same keys at every evaluation and the final one)."""
+    seed `seed`: `retd3_jax.runner.evaluation_key`, split over the episodes (the same keys at
+    every evaluation and the final one, whichever other seeds trained beside it)."""
     import jax
 
     from retd3_jax.runner import evaluation_key
 
-    seeds = list(run_seeds)
-    per_seed = jax.random.split(evaluation_key(seeds), len(seeds))[seeds.index(seed)]
-    return jax.random.split(per_seed, num_episodes)[episode]
+    return jax.random.split(evaluation_key(seed), num_episodes)[episode]
 
 
 @functools.lru_cache(maxsize=8)

@@ -636,8 +636,10 @@ def make_functions(cfg: dict[str, Any], env) -> tuple[Any, Any, int, Any]:
 
 def seed_keys(seeds: list[int]) -> tuple[jax.Array, jax.Array]:
     """(init keys, evaluation keys), one of each per seed; the evaluation keys are the same at
-    every evaluation."""
-    return jnp.stack([jax.random.PRNGKey(s) for s in seeds]), jax.random.split(evaluation_key(seeds), len(seeds))
+    every evaluation. Both depend on the seed alone, so seed 1 trains and is evaluated alike in
+    `--seeds 0 1` and in `--seeds 1`."""
+    return (jnp.stack([jax.random.PRNGKey(s) for s in seeds]),
+            jnp.stack([evaluation_key(s) for s in seeds]))
 
 
 def export_policies(cfg, env, ts, per_seed_eval, directory: Path, pattern: str) -> list[Path]:
@@ -653,10 +655,11 @@ def export_policies(cfg, env, ts, per_seed_eval, directory: Path, pattern: str) 
     return paths
 
 
-def evaluation_key(seeds: list[int]) -> jax.Array:
-    """The key of every evaluation of a run on `seeds`: split over the seeds, then (inside
-    `make_evaluate`) over the episodes, so each evaluation replays the same start states."""
-    return jax.random.PRNGKey(10_000 + list(seeds)[0])
+def evaluation_key(seed: int) -> jax.Array:
+    """The key of every evaluation of `seed`, split over the episodes inside `make_evaluate`, so
+    each evaluation replays the same start states (never those the seed trains from: its
+    training keys descend from PRNGKey(seed))."""
+    return jax.random.PRNGKey(10_000 + int(seed))
 
 
 def finish(cfg, run_dir: Path, env, ts, evaluate, eval_keys, rows, t0: float, seconds: dict[str, float],

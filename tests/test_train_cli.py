@@ -178,6 +178,15 @@ def test_every_baseline_trains_end_to_end_through_train_py(algo, columns, tmp_pa
     assert [p.name for p in (run / "checkpoints").iterdir() if p.name.isdigit()]
 
 
+def test_a_seed_trains_and_evaluates_alike_whatever_seeds_run_beside_it():
+    init_both, eval_both = runner.seed_keys([0, 1])
+    init_alone, eval_alone = runner.seed_keys([1])
+    np.testing.assert_array_equal(init_both[1], init_alone[0])
+    np.testing.assert_array_equal(eval_both[1], eval_alone[0])
+    assert not np.array_equal(eval_both[0], eval_both[1])
+    assert not np.array_equal(eval_alone[0], init_alone[0])  # evaluation starts are not training's
+
+
 def test_walking_gait_needs_every_threshold():
     walk = {"eval_length": 600, "eval_forward_distance": 4.5, "eval_y_deviation": 0.3, "eval_com_band": 0.03}
     assert runner.is_walking_gait(walk, 600)
