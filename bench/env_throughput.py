@@ -193,14 +193,14 @@ class _PhysicsOnlyEnv(laikago_module.LaikagoWalk):
 
 def ablation_envs(episode_length: int) -> dict[str, Any]:
     """Batched envs whose step takes the fully wrapped state (extra info keys just ride along)."""
-    from brax.envs.wrappers.training import AutoResetWrapper, VmapWrapper
+    from brax.envs.wrappers.training import VmapWrapper
 
     return {
         "env_vmap_only (no episode/final-obs/auto-reset wrappers)": VmapWrapper(envs.make("LaikagoWalk")),
         # Brax's auto-reset restores each env's first start instead of drawing a new one: the gap to
         # it is what our FreshResetWrapper's per-step reset costs.
         "env_fixed_starts (Brax AutoResetWrapper)": envs.wrap_for_training(envs.make("LaikagoWalk"), episode_length,
-                                                                           auto_reset=AutoResetWrapper),
+                                                                           start_states="fixed"),
         "env_no_nonfinite_guard": envs.wrap_for_training(_NoGuardEnv(), episode_length),
         "env_no_observation": envs.wrap_for_training(_NoObsEnv(), episode_length),
         "physics_energy_only (vmap, generator ctrl)": VmapWrapper(_PhysicsOnlyEnv()),

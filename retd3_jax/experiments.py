@@ -85,7 +85,7 @@ def _flag(key: str) -> str:
 def add_training_flags(p: argparse.ArgumentParser) -> None:
     """One flag per key of `runner.defaults()` (so new training options pass through unchanged),
     typed after its default; unset flags keep the runner's defaults."""
-    from retd3_jax import runner
+    from retd3_jax import envs, runner
 
     g = p.add_argument_group("training (passed to every run; see train.py --help)")
     for key, default in runner.defaults().items():
@@ -106,6 +106,8 @@ def add_training_flags(p: argparse.ArgumentParser) -> None:
             kw.update(type=_integer if all(isinstance(v, int) for v in default) else _scalar, nargs="+")
         elif key == "preset":
             kw.update(choices=list(runner.PRESETS))
+        elif key == "start_states":
+            kw.update(choices=list(envs.START_STATES))
         elif isinstance(default, int):
             kw.update(type=_integer)
         elif isinstance(default, float):

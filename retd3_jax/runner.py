@@ -78,7 +78,8 @@ def defaults() -> dict[str, Any]:
         steps_per_chunk=None, eval_every=None, eval_episodes=4, checkpoint_every=None, save_buffer=False,
         hidden=list(a.hidden), actor_lr=a.actor_lr, critic_lr=a.critic_lr, gamma=a.gamma, tau=a.tau,
         policy_delay=a.policy_delay, exploration_noise=a.exploration_noise, target_noise=a.target_noise,
-        target_noise_clip=a.target_noise_clip, alpha=a.alpha, auto_alpha=a.auto_alpha, env={}, progress=True,
+        target_noise_clip=a.target_noise_clip, alpha=a.alpha, auto_alpha=a.auto_alpha, env={}, start_states="fresh",
+        progress=True,
         snapshots=False, **{f"ppo_{k}": getattr(PPOConfig(), k) for k in PPO_KEYS},
     )
 
@@ -167,6 +168,8 @@ def validate(cfg: dict[str, Any]) -> None:
         raise ValueError(f"{flag('batch_size')} {cfg['batch_size']} is larger than {flag('buffer_size')} {cfg['buffer_size']}")
     if cfg["num_envs"] > cfg["buffer_size"]:
         raise ValueError(f"{flag('num_envs')} {cfg['num_envs']} is larger than {flag('buffer_size')} {cfg['buffer_size']}")
+    if cfg["start_states"] not in envs.START_STATES:
+        raise ValueError(f"{flag('start_states')} must be one of {list(envs.START_STATES)}, got {cfg['start_states']!r}")
     if not cfg["seeds"] or len(set(cfg["seeds"])) != len(cfg["seeds"]):
         raise ValueError(f"{flag('seeds')} must be distinct integers, got {cfg['seeds']}")
     if not cfg["hidden"] or min(cfg["hidden"]) <= 0:
@@ -260,6 +263,8 @@ def load_run_config(run_dir: Path, overrides: dict[str, Any]) -> dict[str, Any]:
         raise RunError(f"--resume {run_dir}: {CONFIG_FILE} is corrupt ({e})") from e
     # Runs saved before the env config was stored whole hold only its overrides.
     saved["env"] = envs.resolved_config(**saved.get("env", {}))
+    # Runs saved before the choice existed resume as the code then ran them from 2026-12-20 on.
+    saved.setdefault("start_states", "fresh")
     if overrides.get("env") is not None:  # a conflict only if it would change the saved env
         overrides = {**overrides, "env": envs.resolved_config(saved["env"], **overrides["env"])}
     conflicts = [
@@ -629,7 +634,7 @@ def make_functions(cfg: dict[str, Any], env) -> tuple[Any, Any, int, Any]:
     """(init, train_chunk, transitions per chunk and seed, evaluate): the jitted functions of a run
     on `env` (unwrapped), as `run` compiles them; `bench/compile_time.py` times the same ones."""
     episode_length = env.config.episode_length
-    init, train_chunk, per_chunk = make_trainer(cfg, envs.wrap_for_training(env, episode_length))
+    init, train_chunk, per_chunk = make_trainer(cfg, envs.wrap_for_training(env, episode_length, cfg["start_states"]))
     evaluate = jax.jit(make_multi_seed_evaluate(env, cfg["eval_episodes"], episode_length))
     return init, train_chunk, per_chunk, evaluate
 

@@ -28,8 +28,8 @@ def single(env):
     return jax.jit(env.reset), jax.jit(env.step)
 
 
-def _rollout_fn(env, episode_length=robot.EPISODE_STEPS):
-    wrapped = envs.wrap_for_training(env, episode_length)
+def _rollout_fn(env, episode_length=robot.EPISODE_STEPS, start_states="fresh"):
+    wrapped = envs.wrap_for_training(env, episode_length, start_states)
 
     @jax.jit
     def rollout(key, actions):
@@ -183,6 +183,21 @@ def test_auto_reset_draws_a_new_start_state_for_every_episode(rollout, env):
     # Distinct draws: no two episodes share a start.
     gaps = np.abs(joints[:, None] - joints[None]).max(axis=-1) + np.eye(len(joints))
     assert gaps.min() > 1e-4, gaps.min()
+
+
+def test_fixed_start_states_restart_every_episode_of_an_env_from_its_first_start(env):
+    """start_states="fixed" (Brax's AutoResetWrapper): the start noise is drawn once per env."""
+    rollout = _rollout_fn(env, episode_length=40, start_states="fixed")
+    trace = jax.tree.map(np.asarray, rollout(jax.random.PRNGKey(3), -jnp.ones((130, NUM_ENVS, 12))))
+    first = np.asarray(jax.jit(envs.wrap_for_training(env, 40, "fixed").reset)(
+        jax.random.split(jax.random.PRNGKey(3), NUM_ENVS)).obs)
+    assert np.abs(first[:, None, :12] - first[None, :, :12]).max() > 1e-3  # the envs' starts differ
+    times, which = np.nonzero(trace["done"])
+    assert len(times) > 2 * NUM_ENVS
+    for t, e in zip(times, which):
+        np.testing.assert_array_equal(trace["obs"][t, e], first[e])
+    with pytest.raises(ValueError, match="start_states"):
+        envs.wrap_for_training(env, 40, "random")
 
 
 def test_positions_only_reset_steps_exactly_like_a_full_forward(single, env):

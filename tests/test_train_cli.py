@@ -49,6 +49,7 @@ SMALL = [
         (["--tau", "2"], "--tau"),
         (["--critic-lr", "0"], "--critic-lr"),
         (["--alpha", "-1"], "--alpha"),
+        (["--start-states", "random"], "--start-states"),
     ],
 )
 def test_bad_flags_are_refused_naming_the_flag(argv, message, capsys, tmp_path):
@@ -260,6 +261,22 @@ def test_a_run_keeps_its_whole_env_config_when_env_defaults_change(tmp_path, mon
     assert runner.load_run_config(run, {"env": {"episode_length": 100}})["env"] == cfg["env"]
     with pytest.raises(runner.RunError, match="--env-config"):
         runner.load_run_config(run, {"env": {"episode_length": 50}})
+
+
+def test_start_states_are_a_run_setting_that_resume_keeps(tmp_path):
+    assert runner.resolve_config({})["start_states"] == "fresh"
+    with pytest.raises(ValueError, match="--start-states"):
+        runner.resolve_config({"start_states": "random"})
+    cfg = runner.resolve_config({"start_states": "fixed"})
+    run = tmp_path / "r"
+    run.mkdir()
+    (run / "config.json").write_text(json.dumps(cfg))
+    assert runner.load_run_config(run, {})["start_states"] == "fixed"
+    with pytest.raises(runner.RunError, match="--start-states: run has 'fixed', asked for 'fresh'"):
+        runner.load_run_config(run, {"start_states": "fresh"})
+    # Runs saved before the setting existed resume with fresh starts, as the code ran them then.
+    (run / "config.json").write_text(json.dumps({k: v for k, v in cfg.items() if k != "start_states"}))
+    assert runner.load_run_config(run, {})["start_states"] == "fresh"
 
 
 def _checkpoint_steps(run: Path) -> list[int]:

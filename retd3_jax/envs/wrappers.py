@@ -24,7 +24,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 from brax.envs.base import Env, State, Wrapper
-from brax.envs.wrappers.training import EpisodeWrapper, VmapWrapper
+from brax.envs.wrappers.training import AutoResetWrapper, EpisodeWrapper, VmapWrapper
 
 # fold_in constant that separates the reset-key stream from the key the env's own reset was given.
 _RESET_STREAM = 0x5E5E7
@@ -75,17 +75,25 @@ class FreshResetWrapper(Wrapper):
         return state.replace(pipeline_state=pipeline_state, obs=obs, info=info)
 
 
-def wrap_for_training(env: Env, episode_length: int, auto_reset: type[Wrapper] = FreshResetWrapper) -> Env:
+# How an episode's start state is chosen after an auto-reset. "fixed" is Brax's own auto-reset,
+# which every run before 2026-12-20 used; it trained better at 128 envs (docs/training.md).
+START_STATES = {"fresh": FreshResetWrapper, "fixed": AutoResetWrapper}
+
+
+def wrap_for_training(env: Env, episode_length: int, start_states: str = "fresh") -> Env:
     """Vmap -> episode limit -> keep final obs -> auto-reset (reset with a (B, 2) key batch).
 
-    `auto_reset` is for benchmarks that compare against Brax's `AutoResetWrapper`.
+    start_states: "fresh", a new start state for every episode; "fixed", every episode of an env
+    starts from that env's first start state.
     """
     if episode_length <= 0:
         raise ValueError(f"episode_length must be positive, got {episode_length}")
+    if start_states not in START_STATES:
+        raise ValueError(f"start_states must be one of {list(START_STATES)}, got {start_states!r}")
     env = VmapWrapper(env)
     env = EpisodeWrapper(env, episode_length, action_repeat=1)
     env = FinalObsWrapper(env)
-    return auto_reset(env)
+    return START_STATES[start_states](env)
 
 
 def terminated(state: State) -> jax.Array:
