@@ -263,8 +263,10 @@ def load_run_config(run_dir: Path, overrides: dict[str, Any]) -> dict[str, Any]:
         raise RunError(f"--resume {run_dir}: {CONFIG_FILE} is corrupt ({e})") from e
     # Runs saved before the env config was stored whole hold only its overrides.
     saved["env"] = envs.resolved_config(**saved.get("env", {}))
-    # Runs saved before the choice existed resume as the code then ran them from 2026-12-20 on.
-    saved.setdefault("start_states", "fresh")
+    # Runs saved before the choice existed hold fresh starts (from 2026-12-20) or fixed ones (before,
+    # whose checkpoints resume only with --start-states fixed): either may be asked for.
+    if "start_states" not in saved:
+        saved["start_states"] = overrides.get("start_states") or "fresh"
     if overrides.get("env") is not None:  # a conflict only if it would change the saved env
         overrides = {**overrides, "env": envs.resolved_config(saved["env"], **overrides["env"])}
     conflicts = [
@@ -345,7 +347,7 @@ class Checkpoints:
             raise RunError(
                 f"checkpoint {step} in {self.manager.directory} is corrupt or does not fit this run's "
                 f"networks/critics/envs ({type(e).__name__}: {str(e).splitlines()[0][:300] if str(e) else ''}); "
-                f"checkpoints written before 2026-12-20 (env state without info['reset_rng']) no longer resume"
+                f"checkpoints written before 2026-12-20 hold fixed start states: resume those with --start-states fixed"
             ) from e
         return stored, step, {k: float(v) for k, v in item["host"].items()}
 
@@ -518,7 +520,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
     if not resume:
         if (run_dir / CONFIG_FILE).exists():
             raise RunError(f"{run_dir} already holds a run; pass --resume {run_dir} to continue it, or another --logdir/--run-name")
-    (run_dir / CONFIG_FILE).write_text(json.dumps(cfg, indent=2) + "\n")
+        (run_dir / CONFIG_FILE).write_text(json.dumps(cfg, indent=2) + "\n")
 
     env = envs.make("LaikagoWalk", **cfg["env"])
     seeds = list(cfg["seeds"])
@@ -547,6 +549,8 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
     if resume:  # a bad checkpoint is refused before anything is compiled for minutes
         with _timed(seconds, "init"):
             stored, start_step, host = checkpoints.load(shapes, host)
+        # Only now: a resume refused above leaves the run directory as it was.
+        (run_dir / CONFIG_FILE).write_text(json.dumps(cfg, indent=2) + "\n")
     pool = concurrent.futures.ThreadPoolExecutor(2)
     with _timed(seconds, "compile"):
         lowered_chunk = train_chunk.lower(shapes)

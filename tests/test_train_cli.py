@@ -277,6 +277,8 @@ def test_start_states_are_a_run_setting_that_resume_keeps(tmp_path):
     # Runs saved before the setting existed resume with fresh starts, as the code ran them then.
     (run / "config.json").write_text(json.dumps({k: v for k, v in cfg.items() if k != "start_states"}))
     assert runner.load_run_config(run, {})["start_states"] == "fresh"
+    # ... or fixed, as the checkpoints of those from before 2026-12-20 need.
+    assert runner.load_run_config(run, {"start_states": "fixed"})["start_states"] == "fixed"
 
 
 def _checkpoint_steps(run: Path) -> list[int]:
@@ -336,8 +338,10 @@ def test_bad_checkpoints_are_clear_errors(finished_run, tmp_path, capsys, monkey
     for p in (run / "checkpoints").rglob("*"):
         if p.is_file() and p.stat().st_size > 1000:
             p.write_bytes(b"garbage" * 10)
+    before = (run / "config.json").read_text()
     assert train.main(["--resume", str(run), "--total-steps", "5000"]) == 2
     assert "corrupt" in capsys.readouterr().err
+    assert (run / "config.json").read_text() == before  # a refused resume leaves the run as it was
     # No checkpoint at all.
     shutil.rmtree(run / "checkpoints")
     assert train.main(["--resume", str(run), "--total-steps", "5000"]) == 2
