@@ -114,10 +114,10 @@ def parser() -> argparse.ArgumentParser:
     pp.add_argument("--ppo-entropy-coef", type=non_negative_float, default=None, help="entropy bonus weight (default 0)")
     p.add_argument("--env-config", type=json_dict, default=None, dest="env", metavar="JSON",
                    help='LaikagoWalk config overrides, e.g. \'{"episode_length": 300, "reward": {"velocity_scale": 250}}\'')
-    p.add_argument("--start-states", choices=["fresh", "fixed"], default=None,
-                   help="fresh (default): a new random start state for every training episode; fixed: each env "
-                        "restarts from its own first one (Brax's AutoResetWrapper, as every run before 2026-12-20; "
-                        "it trained better at 128 envs, docs/training.md). Evaluations always draw fresh starts")
+    p.add_argument("--start-states", choices=["fixed", "fresh"], default=None,
+                   help="fixed (default): each env restarts every training episode from its own first random "
+                        "start state (Brax's AutoResetWrapper); fresh: a new random start state for every episode, "
+                        "which trained worse at 128 envs (docs/training.md). Evaluations always draw fresh starts")
     p.add_argument("--snapshots", action="store_true", default=None,
                    help="export every seed's policy at every evaluation to RUN_DIR/snapshots/")
     p.add_argument("--compile-cache", default=str(DEFAULT_COMPILE_CACHE), metavar="DIR",

@@ -197,10 +197,10 @@ def ablation_envs(episode_length: int) -> dict[str, Any]:
 
     return {
         "env_vmap_only (no episode/final-obs/auto-reset wrappers)": VmapWrapper(envs.make("LaikagoWalk")),
-        # Brax's auto-reset restores each env's first start instead of drawing a new one: the gap to
-        # it is what our FreshResetWrapper's per-step reset costs.
-        "env_fixed_starts (Brax AutoResetWrapper)": envs.wrap_for_training(envs.make("LaikagoWalk"), episode_length,
-                                                                           start_states="fixed"),
+        # A new start state per episode (FreshResetWrapper) resets every env at every step; the
+        # gap to the default (Brax's auto-reset, fixed starts) is what that costs.
+        "env_fresh_starts (FreshResetWrapper)": envs.wrap_for_training(envs.make("LaikagoWalk"), episode_length,
+                                                                       start_states="fresh"),
         "env_no_nonfinite_guard": envs.wrap_for_training(_NoGuardEnv(), episode_length),
         "env_no_observation": envs.wrap_for_training(_NoObsEnv(), episode_length),
         "physics_energy_only (vmap, generator ctrl)": VmapWrapper(_PhysicsOnlyEnv()),

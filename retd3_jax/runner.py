@@ -78,7 +78,7 @@ def defaults() -> dict[str, Any]:
         steps_per_chunk=None, eval_every=None, eval_episodes=4, checkpoint_every=None, save_buffer=False,
         hidden=list(a.hidden), actor_lr=a.actor_lr, critic_lr=a.critic_lr, gamma=a.gamma, tau=a.tau,
         policy_delay=a.policy_delay, exploration_noise=a.exploration_noise, target_noise=a.target_noise,
-        target_noise_clip=a.target_noise_clip, alpha=a.alpha, auto_alpha=a.auto_alpha, env={}, start_states="fresh",
+        target_noise_clip=a.target_noise_clip, alpha=a.alpha, auto_alpha=a.auto_alpha, env={}, start_states=envs.DEFAULT_START_STATES,
         progress=True,
         snapshots=False, **{f"ppo_{k}": getattr(PPOConfig(), k) for k in PPO_KEYS},
     )
@@ -263,10 +263,10 @@ def load_run_config(run_dir: Path, overrides: dict[str, Any]) -> dict[str, Any]:
         raise RunError(f"--resume {run_dir}: {CONFIG_FILE} is corrupt ({e})") from e
     # Runs saved before the env config was stored whole hold only its overrides.
     saved["env"] = envs.resolved_config(**saved.get("env", {}))
-    # Runs saved before the choice existed hold fresh starts (from 2026-12-20) or fixed ones (before,
-    # whose checkpoints resume only with --start-states fixed): either may be asked for.
+    # Runs saved before the choice existed trained with fixed starts, except those of 2026-12-20
+    # (fresh), whose checkpoints resume only with --start-states fresh: either may be asked for.
     if "start_states" not in saved:
-        saved["start_states"] = overrides.get("start_states") or "fresh"
+        saved["start_states"] = overrides.get("start_states") or "fixed"
     if overrides.get("env") is not None:  # a conflict only if it would change the saved env
         overrides = {**overrides, "env": envs.resolved_config(saved["env"], **overrides["env"])}
     conflicts = [
@@ -347,7 +347,7 @@ class Checkpoints:
             raise RunError(
                 f"checkpoint {step} in {self.manager.directory} is corrupt or does not fit this run's "
                 f"networks/critics/envs ({type(e).__name__}: {str(e).splitlines()[0][:300] if str(e) else ''}); "
-                f"checkpoints written before 2026-12-20 hold fixed start states: resume those with --start-states fixed"
+                f"runs saved on 2026-12-20 without a start_states entry trained with fresh start states: resume those with --start-states fresh"
             ) from e
         return stored, step, {k: float(v) for k, v in item["host"].items()}
 

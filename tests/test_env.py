@@ -28,7 +28,7 @@ def single(env):
     return jax.jit(env.reset), jax.jit(env.step)
 
 
-def _rollout_fn(env, episode_length=robot.EPISODE_STEPS, start_states="fresh"):
+def _rollout_fn(env, episode_length=robot.EPISODE_STEPS, start_states=envs.DEFAULT_START_STATES):
     wrapped = envs.wrap_for_training(env, episode_length, start_states)
 
     @jax.jit
@@ -167,8 +167,9 @@ def test_truncation_at_600_steps_and_auto_reset_keeps_final_obs(gait):
     assert gait["steps"][last + 1, 0] == 1  # the new episode counts from one
 
 
-def test_auto_reset_draws_a_new_start_state_for_every_episode(rollout, env):
-    """Each episode starts from its own joint noise, not from the env's first start (Brax's AutoResetWrapper)."""
+def test_fresh_start_states_draw_a_new_start_state_for_every_episode(env):
+    """start_states="fresh": each episode starts from its own joint noise, not from the env's first start."""
+    rollout = _rollout_fn(env, start_states="fresh")
     trace = jax.tree.map(np.asarray, rollout(jax.random.PRNGKey(3), -jnp.ones((300, NUM_ENVS, 12))))
     starts = [trace["obs"][t, e] for t, e in zip(*np.nonzero(trace["done"]))]
     assert len(starts) > 2 * NUM_ENVS  # the all -1 action falls again and again

@@ -18,7 +18,7 @@ from retd3_jax.training import evaluate
 EPISODE_LENGTH = 40
 NUM_EVAL = 128
 BASE_ENV = PointMass()
-POINT_MASS = wrap_for_training(BASE_ENV, EPISODE_LENGTH)
+POINT_MASS = wrap_for_training(BASE_ENV, EPISODE_LENGTH, start_states="fresh")  # a new goal every episode
 # 64 envs x 16 steps per iteration, 5 iterations per chunk: the point mass is learnt within 4 chunks.
 TOY_CONFIG = PPOTrainConfig(
     ppo=PPOConfig(lr=1e-3, unroll_length=16, num_minibatches=4, hidden=(64, 64)), num_envs=64, iterations_per_chunk=5

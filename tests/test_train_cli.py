@@ -264,21 +264,21 @@ def test_a_run_keeps_its_whole_env_config_when_env_defaults_change(tmp_path, mon
 
 
 def test_start_states_are_a_run_setting_that_resume_keeps(tmp_path):
-    assert runner.resolve_config({})["start_states"] == "fresh"
+    assert runner.resolve_config({})["start_states"] == "fixed"
     with pytest.raises(ValueError, match="--start-states"):
         runner.resolve_config({"start_states": "random"})
-    cfg = runner.resolve_config({"start_states": "fixed"})
+    cfg = runner.resolve_config({"start_states": "fresh"})
     run = tmp_path / "r"
     run.mkdir()
     (run / "config.json").write_text(json.dumps(cfg))
-    assert runner.load_run_config(run, {})["start_states"] == "fixed"
-    with pytest.raises(runner.RunError, match="--start-states: run has 'fixed', asked for 'fresh'"):
-        runner.load_run_config(run, {"start_states": "fresh"})
-    # Runs saved before the setting existed resume with fresh starts, as the code ran them then.
-    (run / "config.json").write_text(json.dumps({k: v for k, v in cfg.items() if k != "start_states"}))
     assert runner.load_run_config(run, {})["start_states"] == "fresh"
-    # ... or fixed, as the checkpoints of those from before 2026-12-20 need.
-    assert runner.load_run_config(run, {"start_states": "fixed"})["start_states"] == "fixed"
+    with pytest.raises(runner.RunError, match="--start-states: run has 'fresh', asked for 'fixed'"):
+        runner.load_run_config(run, {"start_states": "fixed"})
+    # Runs saved before the setting existed resume with fixed starts, as nearly all of them trained ...
+    (run / "config.json").write_text(json.dumps({k: v for k, v in cfg.items() if k != "start_states"}))
+    assert runner.load_run_config(run, {})["start_states"] == "fixed"
+    # ... or fresh, as the checkpoints of those saved on 2026-12-20 need.
+    assert runner.load_run_config(run, {"start_states": "fresh"})["start_states"] == "fresh"
 
 
 def _checkpoint_steps(run: Path) -> list[int]:

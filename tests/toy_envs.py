@@ -1,7 +1,7 @@
 """A tiny pure-JAX env with the brax Env API, for fast CPU tests of the training loop.
 
-Its dynamic state lives in `pipeline_state` because the auto-reset
-(`retd3_jax.envs.FreshResetWrapper`) replaces only `pipeline_state` and `obs` on reset.
+Its dynamic state lives in `pipeline_state` because the auto-reset (either kind,
+`retd3_jax.envs.START_STATES`) replaces only `pipeline_state` and `obs` on reset.
 """
 
 from __future__ import annotations
@@ -93,7 +93,8 @@ def toy_point_mass():
     from retd3_jax.envs.wrappers import wrap_for_training
 
     base = PointMass()
-    return base, wrap_for_training(base, TOY_EPISODE_LENGTH)
+    # A new start and goal every episode: with fixed ones each env would learn its own single goal.
+    return base, wrap_for_training(base, TOY_EPISODE_LENGTH, start_states="fresh")
 
 
 def count_primitive(jaxpr, name: str) -> int:

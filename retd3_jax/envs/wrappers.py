@@ -8,8 +8,10 @@ that observation in `state.info["final_obs"]`.
 Brax's `AutoResetWrapper` restarts every episode of an env from that env's first start
 state (it stores it once in `info["first_pipeline_state"]`), so the start-state noise
 (`init_joint_noise`) is drawn once per env and never again: with one env (the paper
-preset) every episode would begin identically. `FreshResetWrapper` draws a new start state
-for every episode from a per-env key in `info["reset_rng"]`.
+preset) every episode begins identically. `FreshResetWrapper` draws a new start state
+for every episode from a per-env key in `info["reset_rng"]`. Training defaults to Brax's
+(`DEFAULT_START_STATES`): over 5 seeds at 128 envs it evaluated better on fresh starts than
+training on fresh starts did (docs/training.md, "Fresh start states against fixed ones").
 
 Contract of a wrapped env (batch B):
   state.obs                (B, obs)  observation to act on (already reset where done)
@@ -49,7 +51,7 @@ class FreshResetWrapper(Wrapper):
 
     Each step also resets every env with a new key and keeps that start where `done`: under vmap a
     reset only where done would compute it everywhere anyway. Its cost beside the physics is in
-    docs/benchmarks.md (`env_fixed_starts` ablation of bench/env_throughput.py).
+    docs/benchmarks.md (`env_fresh_starts` ablation of bench/env_throughput.py).
     """
 
     def reset(self, rng: jax.Array) -> State:
@@ -75,12 +77,12 @@ class FreshResetWrapper(Wrapper):
         return state.replace(pipeline_state=pipeline_state, obs=obs, info=info)
 
 
-# How an episode's start state is chosen after an auto-reset. "fixed" is Brax's own auto-reset,
-# which every run before 2026-12-20 used; it trained better at 128 envs (docs/training.md).
+# How an episode's start state is chosen after an auto-reset (see the module's docstring).
 START_STATES = {"fresh": FreshResetWrapper, "fixed": AutoResetWrapper}
+DEFAULT_START_STATES = "fixed"
 
 
-def wrap_for_training(env: Env, episode_length: int, start_states: str = "fresh") -> Env:
+def wrap_for_training(env: Env, episode_length: int, start_states: str = DEFAULT_START_STATES) -> Env:
     """Vmap -> episode limit -> keep final obs -> auto-reset (reset with a (B, 2) key batch).
 
     start_states: "fresh", a new start state for every episode; "fixed", every episode of an env
