@@ -66,6 +66,7 @@ def non_negative_int(text: str) -> int:
 
 
 def parser() -> argparse.ArgumentParser:
+    from retd3_jax.envs import START_STATES
     from retd3_jax.runner import ALGORITHM_NAMES
 
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -114,7 +115,7 @@ def parser() -> argparse.ArgumentParser:
     pp.add_argument("--ppo-entropy-coef", type=non_negative_float, default=None, help="entropy bonus weight (default 0)")
     p.add_argument("--env-config", type=json_dict, default=None, dest="env", metavar="JSON",
                    help='LaikagoWalk config overrides, e.g. \'{"episode_length": 300, "reward": {"velocity_scale": 250}}\'')
-    p.add_argument("--start-states", choices=["fixed", "fresh"], default=None,
+    p.add_argument("--start-states", choices=list(START_STATES), default=None,
                    help="fixed (default): each env restarts every training episode from its own first random "
                         "start state (Brax's AutoResetWrapper); fresh: a new random start state for every episode, "
                         "which trained worse at 128 envs (docs/training.md). Evaluations always draw fresh starts")

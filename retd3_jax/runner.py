@@ -78,9 +78,8 @@ def defaults() -> dict[str, Any]:
         steps_per_chunk=None, eval_every=None, eval_episodes=4, checkpoint_every=None, save_buffer=False,
         hidden=list(a.hidden), actor_lr=a.actor_lr, critic_lr=a.critic_lr, gamma=a.gamma, tau=a.tau,
         policy_delay=a.policy_delay, exploration_noise=a.exploration_noise, target_noise=a.target_noise,
-        target_noise_clip=a.target_noise_clip, alpha=a.alpha, auto_alpha=a.auto_alpha, env={}, start_states=envs.DEFAULT_START_STATES,
-        progress=True,
-        snapshots=False, **{f"ppo_{k}": getattr(PPOConfig(), k) for k in PPO_KEYS},
+        target_noise_clip=a.target_noise_clip, alpha=a.alpha, auto_alpha=a.auto_alpha, env={},
+        start_states=envs.DEFAULT_START_STATES, progress=True, snapshots=False, **{f"ppo_{k}": getattr(PPOConfig(), k) for k in PPO_KEYS},
     )
 
 
