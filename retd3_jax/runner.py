@@ -738,11 +738,22 @@ class _progress:
         self.bar = tqdm(total=total, initial=start, unit="step", unit_scale=True, dynamic_ncols=True,
                         disable=not enabled, desc="training")
         self.last = start
+        self.train_return = float("nan")
 
     def update(self, env_steps: int, sps: float, eval_return: float, train_return: float) -> None:
+        """train_return: mean return of the training episodes that ended in this report, NaN if none."""
         self.bar.update(env_steps - self.last)
         self.last = env_steps
-        self.bar.set_postfix_str(f"{sps:,.0f} steps/s, eval {eval_return:.1f}, train ep {train_return:.1f}")
+        # Episodes end only every few reports: show the last one that did, not NaN in between.
+        self.train_return = train_return if np.isfinite(train_return) else self.train_return
+        self.bar.set_postfix_str(self.postfix(sps, eval_return, self.train_return))
+
+    @staticmethod
+    def postfix(sps: float, eval_return: float, train_return: float) -> str:
+        def shown(x: float) -> str:
+            return f"{x:.1f}" if np.isfinite(x) else "-"
+
+        return f"{sps:,.0f} steps/s, eval {shown(eval_return)}, train ep {shown(train_return)}"
 
     def close(self) -> None:
         self.bar.close()

@@ -188,6 +188,19 @@ def test_a_seed_trains_and_evaluates_alike_whatever_seeds_run_beside_it():
     assert not np.array_equal(eval_alone[0], init_alone[0])  # evaluation starts are not training's
 
 
+def test_progress_bar_holds_the_last_training_return_and_marks_missing_ones():
+    bar = runner._progress(enabled=True, total=1000, start=0)
+    try:
+        bar.update(100, 1234.0, float("nan"), float("nan"))  # nothing evaluated or finished yet
+        assert bar.bar.postfix == "1,234 steps/s, eval -, train ep -"
+        bar.update(200, 1000.0, float("nan"), 41.25)
+        bar.update(300, 1000.0, 88.0, float("nan"))  # no episode ended in this report
+        assert bar.bar.postfix == "1,000 steps/s, eval 88.0, train ep 41.2"
+        assert bar.bar.n == 300
+    finally:
+        bar.close()
+
+
 def test_walking_gait_needs_every_threshold():
     walk = {"eval_length": 600, "eval_forward_distance": 4.5, "eval_y_deviation": 0.3, "eval_com_band": 0.03}
     assert runner.is_walking_gait(walk, 600)
