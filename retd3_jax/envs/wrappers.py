@@ -10,8 +10,9 @@ state (it stores it once in `info["first_pipeline_state"]`), so the start-state 
 (`init_joint_noise`) is drawn once per env and never again: with one env (the paper
 preset) every episode begins identically. `FreshResetWrapper` draws a new start state
 for every episode from a per-env key in `info["reset_rng"]`. Training defaults to Brax's
-(`DEFAULT_START_STATES`): over 6 seeds at 128 envs it evaluated better on fresh starts than
-training on fresh starts did (docs/training.md, "Fresh start states against fixed ones").
+(`DEFAULT_START_STATES`): over 6 seeds at 128 envs, agents trained on fixed starts evaluated
+better (evaluations always draw fresh starts) than agents trained on fresh ones
+(docs/training.md, "Fresh start states against fixed ones").
 
 Contract of a wrapped env (batch B):
   state.obs                (B, obs)  observation to act on (already reset where done)
