@@ -3,6 +3,7 @@
     python -m retd3_jax.experiments compare --out exp/ --algos retd3 td3 sac ppo ddpg --num-envs 4096
     python -m retd3_jax.experiments ablate-n --out exp/ --n-values 2 3 4 5 6 8 10 --num-envs 4096
     python -m retd3_jax.experiments plot --runs exp/retd3_n4 exp/td3 ...    # re-draw from run dirs
+    python -m retd3_jax.experiments curves --series RE-TD3=runs/a TD3=runs/b --out curves.png   # runs in progress too
 
 `compare` trains one run directory per algorithm under --out (`retd3_n<N>` for RE-TD3, the
 algorithm's name otherwise), `ablate-n` one per N (`retd3_n<N>`), each with all --seeds side by side
@@ -163,7 +164,44 @@ def parser() -> argparse.ArgumentParser:
                     help="compare: label by algorithm; ablate-n: by N; auto (default): ablate-n when all runs "
                          "are one algorithm with different N")
     add_figure_flags(pl)
+
+    cu = sub.add_parser("curves", help="evaluation curves of runs, finished or still training, or of metrics CSVs")
+    cu.add_argument("--series", nargs="+", required=True, metavar="[LABEL=]PATH[,PATH...]",
+                    help="one curve each: run directories (finished or not) or metrics.csv files, comma-separated "
+                         "to pool their seeds under one label (default label: the first path's name)")
+    cu.add_argument("--out", type=Path, required=True,
+                    help="the PNG to write; the plotted numbers go beside it (.json) and the table too (.md)")
+    cu.add_argument("--episode-length", type=_integer, default=None,
+                    help="episode length for the walking-gait test where no config.json is beside the CSV "
+                         "(default the env's, 600)")
     return p
+
+
+def parse_series(specs: Sequence[str]) -> dict[str, list[Path]]:
+    """`[LABEL=]PATH[,PATH...]` specs as {label: paths}, in order; a repeated label is an error."""
+    series: dict[str, list[Path]] = {}
+    for spec in specs:
+        label, sep, paths = spec.rpartition("=")
+        parts = [Path(x) for x in paths.split(",") if x]
+        if not parts:
+            raise ExperimentError(f"--series {spec!r}: no path")
+        label = label if sep else parts[0].stem if parts[0].suffix == ".csv" else parts[0].name
+        if label in series:
+            raise ExperimentError(f"--series: label {label!r} given twice (pool paths with commas)")
+        series[label] = parts
+    return series
+
+
+def draw_curves(args: argparse.Namespace) -> None:
+    from retd3_jax import figures, robot
+
+    if args.out.suffix.lower() != ".png":
+        raise ExperimentError(f"--out {args.out}: must end in .png")
+    if args.episode_length is not None and args.episode_length <= 0:
+        raise ExperimentError(f"--episode-length must be positive, got {args.episode_length}")
+    table = figures.make_curves(parse_series(args.series), args.out, args.episode_length or robot.EPISODE_STEPS)
+    print(table, end="")
+    print(f"curves in {args.out} (numbers: {args.out.with_suffix('.json')})")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -322,6 +360,9 @@ def main(argv: list[str] | None = None) -> int:
     from retd3_jax import runner
 
     try:
+        if args.command == "curves":
+            draw_curves(args)
+            return 0
         if args.command == "plot":
             from retd3_jax import figures
 

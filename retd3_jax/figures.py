@@ -485,6 +485,108 @@ def gait_figures(runs: Sequence[Run], out: Path, data: dict[str, Any], steps: Se
 # ------------------------------------------------------------------------------------------------
 
 
+# ------------------------------------------------------------------------------------------------
+# Learning curves of any metrics.csv, finished or not
+# ------------------------------------------------------------------------------------------------
+
+
+def metrics_path(source: str | Path) -> Path:
+    """The metrics.csv a source names: a run directory (finished or still training) or the CSV itself."""
+    source = Path(source)
+    path = source / "metrics.csv" if source.is_dir() else source
+    if not path.is_file():
+        raise FileNotFoundError(f"{source}: no metrics.csv (give a run directory or a metrics CSV file)")
+    return path
+
+
+def source_episode_length(source: str | Path, default: int) -> int:
+    """The episode length the walking-gait test needs: from the run's config.json beside the CSV, else `default`."""
+    config = metrics_path(source).parent / "config.json"
+    if config.is_file():
+        return int(json.loads(config.read_text()).get("env", {}).get("episode_length", default))
+    return default
+
+
+def evaluation_series(sources: Sequence[str | Path], default_episode_length: int = robot.EPISODE_STEPS) -> dict[str, Any]:
+    """Every evaluation in `sources`' metrics, grouped by env steps: mean and population std of the
+    return over seeds, and how many seeds met the walking-gait definition. The seeds of different
+    sources are different agents even where their numbers coincide (two runs of seed 0)."""
+    from retd3_jax.runner import is_walking_gait
+
+    by_steps: dict[int, list[tuple[int, int, float, bool]]] = {}
+    for i, source in enumerate(sources):
+        length = source_episode_length(source, default_episode_length)
+        rows = read_metrics(metrics_path(source))
+        if rows and "eval_return" not in rows[0]:
+            raise ValueError(f"{source}: metrics without an eval_return column")
+        for r in rows:
+            if np.isfinite(r.get("eval_return", math.nan)):
+                walking = is_walking_gait(r, length)
+                by_steps.setdefault(int(r["env_steps"]), []).append((i, int(r["seed"]), r["eval_return"], walking))
+    if not by_steps:
+        raise ValueError(f"no evaluations yet in {' '.join(map(str, sources))}")
+    steps = sorted(by_steps)
+    per = [sorted(by_steps[s]) for s in steps]
+    return {
+        "sources": [str(metrics_path(s)) for s in sources],
+        "env_steps": steps,
+        "mean": [float(np.mean([e[2] for e in p])) for p in per],
+        "std": [float(np.std([e[2] for e in p])) for p in per],
+        "n_seeds": [len(p) for p in per],
+        "walking": [int(sum(e[3] for e in p)) for p in per],
+        "per_seed": [[{"source": e[0], "seed": e[1], "eval_return": float(e[2]), "walking": bool(e[3])} for e in p]
+                     for p in per],
+    }
+
+
+def curves_figure(series: dict[str, dict[str, Any]], out: Path) -> Path:
+    """Evaluation return (mean ± std over seeds) and the share of seeds walking, against env steps."""
+    plt = _plt()
+    fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), dpi=100, sharex=True,
+                                      gridspec_kw={"height_ratios": [3, 1.2]})
+    for label, c in series.items():
+        _band(top, c["env_steps"], c["mean"], c["std"], label, marker="o")
+        bottom.plot(c["env_steps"], np.asarray(c["walking"]) / np.asarray(c["n_seeds"]), marker="o", ms=3, label=label)
+    top.set_ylabel("evaluation return")
+    top.set_title("evaluation return, mean ± std over seeds")
+    bottom.set_ylabel("share walking")
+    bottom.set_title("share of seeds meeting the walking-gait definition", fontsize=9)
+    bottom.set_ylim(-0.05, 1.05)
+    bottom.set_xlabel("env steps (per seed)")
+    bottom.xaxis.set_major_formatter(lambda x, _: f"{x / 1e6:g}M" if x >= 1e6 else f"{x / 1e3:g}k")
+    for ax in (top, bottom):
+        ax.grid(alpha=0.3)
+    top.legend(fontsize=8)
+    fig.tight_layout()
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(out)
+    plt.close(fig)
+    return out
+
+
+def curves_markdown(series: dict[str, dict[str, Any]]) -> str:
+    lines = ["| run | env steps | return (mean ± std) | per seed | walking |", "|---|---:|---|---|---:|"]
+    for label, c in series.items():
+        for i, steps in enumerate(c["env_steps"]):
+            each = ", ".join(f"{e['eval_return']:.0f}" for e in c["per_seed"][i])
+            lines.append(f"| {label} | {steps:,} | {c['mean'][i]:.0f} ± {c['std'][i]:.0f} | {each} | "
+                         f"{c['walking'][i]}/{c['n_seeds'][i]} |")
+    return "\n".join(lines) + "\n"
+
+
+def make_curves(series: dict[str, Sequence[str | Path]], out: str | Path,
+                default_episode_length: int = robot.EPISODE_STEPS) -> str:
+    """`out` (PNG) of each label's pooled evaluations, its numbers beside it (.json) and its table
+    (.md); returns the table."""
+    out = Path(out)
+    data = {label: evaluation_series(paths, default_episode_length) for label, paths in series.items()}
+    curves_figure(data, out)
+    out.with_suffix(".json").write_text(json.dumps(_json_safe(data), indent=1) + "\n")
+    table = curves_markdown(data)
+    out.with_suffix(".md").write_text(table)
+    return table
+
+
 def _json_safe(x: Any) -> Any:
     if isinstance(x, dict):
         return {str(k): _json_safe(v) for k, v in x.items()}
