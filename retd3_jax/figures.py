@@ -502,9 +502,16 @@ def metrics_path(source: str | Path) -> Path:
 def source_episode_length(source: str | Path, default: int) -> int:
     """The episode length the walking-gait test needs: from the run's config.json beside the CSV, else `default`."""
     config = metrics_path(source).parent / "config.json"
-    if config.is_file():
+    if not config.is_file():
+        return default
+    try:
         return int(json.loads(config.read_text()).get("env", {}).get("episode_length", default))
-    return default
+    except (ValueError, AttributeError, TypeError) as e:
+        raise ValueError(f"{config}: not a readable run config ({e})") from None
+
+
+EVALUATION_COLUMNS = ("env_steps", "seed", "eval_return", "eval_length", "eval_forward_distance", "eval_y_deviation",
+                      "eval_com_band")
 
 
 def evaluation_series(sources: Sequence[str | Path], default_episode_length: int = robot.EPISODE_STEPS) -> dict[str, Any]:
@@ -517,8 +524,9 @@ def evaluation_series(sources: Sequence[str | Path], default_episode_length: int
     for i, source in enumerate(sources):
         length = source_episode_length(source, default_episode_length)
         rows = read_metrics(metrics_path(source))
-        if rows and "eval_return" not in rows[0]:
-            raise ValueError(f"{source}: metrics without an eval_return column")
+        missing = [c for c in EVALUATION_COLUMNS if rows and c not in rows[0]]
+        if missing:
+            raise ValueError(f"{source}: not a training metrics file (no {', '.join(missing)} column)")
         for r in rows:
             if np.isfinite(r.get("eval_return", math.nan)):
                 walking = is_walking_gait(r, length)

@@ -473,12 +473,18 @@ def test_curves_of_a_run_still_training_are_its_evaluations(exp, tmp_path):
     (["--series", "{missing}"], "no metrics.csv"),
     (["--series", "{empty}"], "no evaluations yet"),
     (["--series", "x={empty}", "x={a}"], "given twice"),
+    (["--series", "{other}"], "not a training metrics file (no seed, eval_return"),
+    (["--series", "{broken_run}"], "config.json: not a readable run config"),
     (["--series", "{a}", "--out", "{tmp}/curves.pdf"], "must end in .png"),
     (["--series", "{a}", "--episode-length", "0"], "--episode-length must be positive"),
 ])
 def test_curves_refuse_bad_input_with_a_message(tmp_path, capsys, args, message):
     paths = {"missing": tmp_path / "nowhere", "a": _write_metrics(tmp_path / "a.csv", [[1000, 0, 1.0, 2.0, *WALK]]),
-             "empty": _write_metrics(tmp_path / "empty.csv", [[500, 0, 10.0, "", "", "", "", ""]]), "tmp": tmp_path}
+             "empty": _write_metrics(tmp_path / "empty.csv", [[500, 0, 10.0, "", "", "", "", ""]]), "tmp": tmp_path,
+             "other": tmp_path / "other.csv", "broken_run": tmp_path / "broken_run"}
+    paths["other"].write_text("env_steps,loss\n1,2\n")
+    _write_metrics(paths["broken_run"] / "metrics.csv", [[1000, 0, 1.0, 2.0, *WALK]])
+    (paths["broken_run"] / "config.json").write_text("{truncated")
     argv = ["curves", *[a.format(**paths) for a in args]]
     if "--out" not in argv:
         argv += ["--out", str(tmp_path / "c.png")]
