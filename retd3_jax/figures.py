@@ -481,11 +481,6 @@ def gait_figures(runs: Sequence[Run], out: Path, data: dict[str, Any], steps: Se
 
 
 # ------------------------------------------------------------------------------------------------
-# Everything
-# ------------------------------------------------------------------------------------------------
-
-
-# ------------------------------------------------------------------------------------------------
 # Learning curves of any metrics.csv, finished or not
 # ------------------------------------------------------------------------------------------------
 
@@ -499,9 +494,9 @@ def metrics_path(source: str | Path) -> Path:
     return path
 
 
-def source_episode_length(source: str | Path, default: int) -> int:
-    """The episode length the walking-gait test needs: from the run's config.json beside the CSV, else `default`."""
-    config = metrics_path(source).parent / "config.json"
+def source_episode_length(metrics: Path, default: int) -> int:
+    """The episode length the walking-gait test needs: from the run's config.json beside `metrics`, else `default`."""
+    config = metrics.parent / "config.json"
     if not config.is_file():
         return default
     try:
@@ -510,21 +505,19 @@ def source_episode_length(source: str | Path, default: int) -> int:
         raise ValueError(f"{config}: not a readable run config ({e})") from None
 
 
-EVALUATION_COLUMNS = ("env_steps", "seed", "eval_return", "eval_length", "eval_forward_distance", "eval_y_deviation",
-                      "eval_com_band")
-
-
 def evaluation_series(sources: Sequence[str | Path], default_episode_length: int = robot.EPISODE_STEPS) -> dict[str, Any]:
     """Every evaluation in `sources`' metrics, grouped by env steps: mean and population std of the
     return over seeds, and how many seeds met the walking-gait definition. The seeds of different
     sources are different agents even where their numbers coincide (two runs of seed 0)."""
-    from retd3_jax.runner import is_walking_gait
+    from retd3_jax.runner import WALKING_GAIT, is_walking_gait
 
+    required = ("env_steps", "seed", "eval_return", "eval_length", *WALKING_GAIT)
+    paths = [metrics_path(s) for s in sources]
     by_steps: dict[int, list[tuple[int, int, float, bool]]] = {}
-    for i, source in enumerate(sources):
-        length = source_episode_length(source, default_episode_length)
-        rows = read_metrics(metrics_path(source))
-        missing = [c for c in EVALUATION_COLUMNS if rows and c not in rows[0]]
+    for i, (source, path) in enumerate(zip(sources, paths)):
+        length = source_episode_length(path, default_episode_length)
+        rows = read_metrics(path)
+        missing = [c for c in required if rows and c not in rows[0]]
         if missing:
             raise ValueError(f"{source}: not a training metrics file (no {', '.join(missing)} column)")
         for r in rows:
@@ -536,7 +529,7 @@ def evaluation_series(sources: Sequence[str | Path], default_episode_length: int
     steps = sorted(by_steps)
     per = [sorted(by_steps[s]) for s in steps]
     return {
-        "sources": [str(metrics_path(s)) for s in sources],
+        "sources": [str(p) for p in paths],
         "env_steps": steps,
         "mean": [float(np.mean([e[2] for e in p])) for p in per],
         "std": [float(np.std([e[2] for e in p])) for p in per],
@@ -593,6 +586,11 @@ def make_curves(series: dict[str, Sequence[str | Path]], out: str | Path,
     table = curves_markdown(data)
     out.with_suffix(".md").write_text(table)
     return table
+
+
+# ------------------------------------------------------------------------------------------------
+# Everything
+# ------------------------------------------------------------------------------------------------
 
 
 def _json_safe(x: Any) -> Any:
