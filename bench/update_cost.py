@@ -6,7 +6,9 @@ The learner comparison of docs/benchmarks.md times whole training loops. This is
 which they differ: `--updates` gradient updates in one `lax.scan` inside one jit, on transitions
 drawn beforehand (the same random batches for every learner; no env, no replay sampling). Ours is
 `off_policy.update_many`, as `training.train_chunk` calls it (and, as `retd3_per_update_cond`, the
-scan of `off_policy.update` that training ran before, a `lax.cond` in every update). Brax's is
+scan of `off_policy.update` that training ran before, a `lax.cond` in every update; as
+`*_draw_in_loop`, `update_many` drawing each update's random numbers inside the loop, as training
+did before `draw_ahead`). Brax's is
 the body of its SAC `sgd_step` (brax.training.agents.sac.train 0.14.2: alpha, critic and actor updates through Brax's
 own `sac_losses` and `gradients.gradient_update_fn`, then the soft target update), assembled from
 Brax's public modules because `train()` keeps it local. Each function is compiled once, run once
@@ -48,7 +50,7 @@ def random_batches(key: jax.Array, updates: int, batch_size: int) -> dict:
 
 
 def ours(algo: str, n_critics: int | None, batch_size: int, hidden: tuple[int, ...], auto_alpha: bool = False,
-         per_update_cond: bool = False, unroll: int = 1):
+         per_update_cond: bool = False, unroll: int = 1, predraw: bool = True):
     """(state, run) with run(state, batches) -> state after all the updates, as training does."""
     from retd3_jax import runner
     from retd3_jax.agents import off_policy
@@ -62,7 +64,7 @@ def ours(algo: str, n_critics: int | None, batch_size: int, hidden: tuple[int, .
     def run(state, batches):
         if per_update_cond:  # how training ran them before update_many: a lax.cond in every update
             return jax.lax.scan(lambda s, b: (off_policy.update(s, Transition(**b))[0], None), state, batches)[0]
-        return off_policy.update_many(state, Transition(**batches), unroll=unroll)[0]
+        return off_policy.update_many(state, Transition(**batches), unroll=unroll, predraw=predraw)[0]
 
     return state, run
 
@@ -161,6 +163,8 @@ def time_learner(state, run, batches, repeats: int) -> dict:
 LEARNERS = {
     "retd3": lambda a: ours("retd3", a.n_critics, a.batch_size, a.hidden, unroll=a.unroll),
     "retd3_per_update_cond": lambda a: ours("retd3", a.n_critics, a.batch_size, a.hidden, per_update_cond=True),
+    "retd3_draw_in_loop": lambda a: ours("retd3", a.n_critics, a.batch_size, a.hidden, unroll=a.unroll, predraw=False),
+    "sac_draw_in_loop": lambda a: ours("sac", None, a.batch_size, a.hidden, unroll=a.unroll, predraw=False),
     "td3": lambda a: ours("td3", None, a.batch_size, a.hidden, unroll=a.unroll),
     "sac": lambda a: ours("sac", None, a.batch_size, a.hidden, unroll=a.unroll),
     "sac_auto_alpha": lambda a: ours("sac", None, a.batch_size, a.hidden, auto_alpha=True, unroll=a.unroll),

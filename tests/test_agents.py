@@ -281,7 +281,7 @@ def retd3_draws():
     @jax.jit
     def draw(keys):
         noise_key, pair_key = jax.vmap(jax.random.split, out_axes=1)(keys)  # the documented key layout
-        ys = jax.vmap(lambda k: off_policy.retd3_target(nets, state, batch, k))(keys)
+        ys = jax.vmap(lambda k: off_policy.target_from_key(nets, state, batch, k))(keys)
         noise = jax.vmap(lambda k: jax.random.normal(k, (B, ACT)))(noise_key)
         pairs = jax.vmap(lambda k: off_policy.select_pair(k, 4))(pair_key)
         return ys, noise, pairs
@@ -339,8 +339,8 @@ def test_retd3_with_two_critics_has_exactly_td3_target():
 
     @jax.jit
     def both(keys):
-        y_re = jax.vmap(lambda k: off_policy.retd3_target(nets, state, batch, k))(keys)
-        y_td3 = jax.vmap(lambda k: off_policy.td3_target(nets, td3_state, batch, k))(keys)
+        y_re = jax.vmap(lambda k: off_policy.target_from_key(nets, state, batch, k))(keys)
+        y_td3 = jax.vmap(lambda k: off_policy.target_from_key(nets, td3_state, batch, k))(keys)
         noise_key = jax.vmap(jax.random.split)(keys)[:, 0]
         return y_re, y_td3, jax.vmap(lambda k: jax.random.normal(k, (B, ACT)))(noise_key)
 
@@ -411,11 +411,17 @@ def test_policy_delay_gates_actor_and_target_updates():
     assert pattern == [False, False, True, False, False, True]
 
 
-@pytest.mark.parametrize("algo, n, count", [("retd3", 4, 6), ("retd3", 4, 5), ("sac", 2, 4)])
+@pytest.mark.parametrize("algo, n, count", [("retd3", 4, 6), ("retd3", 4, 5), ("td3", 2, 6), ("ddpg", 1, 3),
+                                            ("sac", 2, 4)])
 def test_update_many_equals_one_update_after_another(algo, n, count):
-    """The grouped, cond-free path (6 updates, delay 3; SAC 4, delay 2) and the fallback (5) match `update`."""
-    state = make_state(n_critics=n, **UPDATE_CONFIG) if algo == "retd3" else make_state(
-        n_critics=n, algo="sac", policy_delay=2, auto_alpha=True, tau=0.1)
+    """The grouped, cond-free path with its randomness drawn ahead (6 updates, delay 3; DDPG 3,
+    delay 1; SAC 4, delay 2) and the fallback (5) match `update`: the same numbers, the same rng."""
+    if algo == "sac":
+        state = make_state(n_critics=n, algo="sac", policy_delay=2, auto_alpha=True, tau=0.1)
+    elif algo == "ddpg":
+        state = make_state(n_critics=n, algo="ddpg", policy_delay=1, tau=0.1)
+    else:
+        state = make_state(n_critics=n, algo=algo, **UPDATE_CONFIG)
     batches = [make_batch(20 + i) for i in range(count)]
     expected, expected_metrics = state, []
     for b in batches:
@@ -428,6 +434,8 @@ def test_update_many_equals_one_update_after_another(algo, n, count):
     for k in expected_metrics[0]:
         np.testing.assert_allclose(metrics[k], [float(m[k]) for m in expected_metrics], rtol=1e-5, atol=1e-6, err_msg=k)
     assert np.sum(metrics["actor_updated"]) == count // state.config.policy_delay
+    drawn_inside, _ = jax.jit(functools.partial(off_policy.update_many, predraw=False))(state, stacked)
+    tree_allclose(drawn_inside, got, rtol=1e-5, atol=1e-6)
 
 
 def test_critic_loss_decreases_on_fixed_batch():

@@ -197,14 +197,22 @@ def test_update_cost_times_ours_and_brax_sac_on_the_same_batches_toy_cpu(tmp_pat
 
     out = tmp_path / "update_cost.json"
     result = update_cost.main(["--batch-size", "16", "--updates", "2", "--repeats", "2", "--hidden", "8", "8",
-                               "--learners", "retd3", "retd3_per_update_cond", "sac", "brax_sac", "--json", str(out)])
-    assert json.loads(out.read_text())["results"].keys() == {"retd3", "retd3_per_update_cond", "sac", "brax_sac"}
+                               "--learners", "retd3", "retd3_per_update_cond", "retd3_draw_in_loop", "sac", "brax_sac",
+                               "--json", str(out)])
+    assert json.loads(out.read_text())["results"].keys() == {"retd3", "retd3_per_update_cond", "retd3_draw_in_loop",
+                                                             "sac", "brax_sac"}
     for r in result["results"].values():
         assert r["finite"] and len(r["times_s"]) == 2 and _positive(r["ms_per_update"])
     assert result["results"]["brax_sac"]["time_ratio_to_brax_sac"] == 1.0
-    # RE-TD3's updates draw keys, a pair and noise in every critic update: some loop body does both kinds of work
-    loops = result["results"]["retd3"]["loop_kernels"]
-    assert any(0 < c["integer_kernels"] < c["kernels"] for c in loops), loops
+
+    def update_body(name):  # the loop body with the most kernels: the critic update's
+        return max(result["results"][name]["loop_kernels"], key=lambda c: c["kernels"])
+
+    # Drawn in the loop, the keys, the pair and the noise are integer kernels in every critic update;
+    # drawn ahead, most of them leave the update's body.
+    in_loop, ahead = update_body("retd3_draw_in_loop"), update_body("retd3")
+    assert 0 < in_loop["integer_kernels"] < in_loop["kernels"], in_loop
+    assert ahead["kernels"] < in_loop["kernels"] and ahead["integer_kernels"] < in_loop["integer_kernels"] / 2, ahead
     with pytest.raises(SystemExit):
         update_cost.main(["--updates", "0"])
 

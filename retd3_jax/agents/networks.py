@@ -127,8 +127,12 @@ class SquashedGaussianActor(nn.Module):
 
     def sample(self, obs: jax.Array, key: jax.Array) -> tuple[jax.Array, jax.Array]:
         """Reparameterised action in (-1, 1) and its log-density log pi(a|s), shape (batch,)."""
+        return self.sample_from_noise(obs, jax.random.normal(key, (*obs.shape[:-1], self.act_dim)))
+
+    def sample_from_noise(self, obs: jax.Array, eps: jax.Array) -> tuple[jax.Array, jax.Array]:
+        """`sample` for a given standard normal draw eps, shape (batch, act_dim)."""
         mean, log_std = self(obs)
-        u = mean + jnp.exp(log_std) * jax.random.normal(key, mean.shape, mean.dtype)
+        u = mean + jnp.exp(log_std) * eps
         return jnp.tanh(u), squashed_gaussian_log_prob(u, mean, log_std)
 
     def deterministic(self, obs: jax.Array) -> jax.Array:

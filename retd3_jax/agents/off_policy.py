@@ -1,16 +1,20 @@
 """One off-policy actor-critic core for TD3 and RE-TD3 (DDPG and SAC slot in the same way).
 
-An algorithm is exactly two pure functions (see `ALGORITHMS` at the bottom):
+An algorithm is two pure functions (see `ALGORITHMS` at the bottom):
 
-    target(nets, state, batch, key) -> y, shape (B,)     what EVERY critic regresses on
+    target(nets, state, batch, drawn) -> y, shape (B,)   what EVERY critic regresses on
     actor_loss(actor_params, nets, state, batch, key) -> scalar to minimise
+
+plus `draw(config, key, batch_size, act_dim) -> drawn`, the target's random numbers (smoothing
+noise, RE-TD3's pair), and `explore`, how it acts while collecting data.
 
 Everything else is shared by all algorithms: `critic_update` (each of the N
 critics regresses on the same y; loss = sum over critics of the batch-mean
 squared error) and `actor_update` (the actor, then all targets by polyak
 averaging with `tau`), composed by `update` (one critic update, and the actor's
 every `policy_delay` of them: TD3's delayed policy update) and `update_many`
-(many updates in a row, as training runs them); optimisers are Adam.
+(many updates in a row, as training runs them, with every update's random numbers
+drawn before the loop); optimisers are Adam.
 
 How RE-TD3 (Randomized Ensemble TD3) differs from TD3, in full:
 
@@ -235,30 +239,39 @@ def update(
 
 
 def update_many(
-    state: AgentState, batches: Transition, axis_name: Any = None, unroll: int = 1
+    state: AgentState, batches: Transition, axis_name: Any = None, unroll: int = 1, predraw: bool = True
 ) -> tuple[AgentState, dict[str, jax.Array]]:
     """`update` on each of batches[0], batches[1], ... in turn; metrics stacked along that axis.
 
-    Equal to a `lax.scan` of `update`, but when the count is a multiple of `policy_delay` and
-    `state.step` is too (always so in training, whose step advances by that count), it scans
-    groups of policy_delay critic updates followed by the actor's, with no per-update `lax.cond`:
-    on a GPU every cond waits for its predicate to reach the host, and at our batch sizes these
-    waits cost more than the arithmetic. `unroll` is the scan's (a speed/compile-time trade).
+    Equal to a `lax.scan` of `update` (the same numbers, the same final rng), but when the count
+    is a multiple of `policy_delay` and `state.step` is too (always so in training, whose step
+    advances by that count), it scans groups of policy_delay critic updates followed by the
+    actor's, with no per-update `lax.cond`, and draws every update's random numbers before the
+    scan (`draw_ahead`). Both for the GPU, where at our batch sizes kernel launches and host
+    round trips cost more than the arithmetic: every cond waits for its predicate to reach the
+    host, and PRNG key arithmetic was about a quarter of a critic update's kernels.
+    `predraw=False` keeps the drawing inside each update (to measure it). `unroll` is the scan's
+    (a speed/compile-time trade).
     """
     cfg = state.config
     count = batches.reward.shape[0]
     if count % cfg.policy_delay:
         return jax.lax.scan(lambda s, b: update(s, b, axis_name), state, batches, unroll=unroll)
+    if predraw:
+        rng, drawn = draw_ahead(state, count, batches.reward.shape[1])
+    else:
+        rng, drawn = state.rng, None
 
-    def critic_only(state, batch):
+    def critic_only(state, batch_and_drawn):
+        batch, drawn = batch_and_drawn
         with jax.named_scope("critic_update"):
-            state, actor_key, metrics = critic_update(state, batch, axis_name)
+            state, actor_key, metrics = critic_update(state, batch, axis_name, drawn)
         return state, (actor_key, metrics)
 
-    def group(state, group_batches):
-        state, (actor_keys, metrics) = jax.lax.scan(critic_only, state, group_batches)
+    def group(state, group_inputs):
+        state, (actor_keys, metrics) = jax.lax.scan(critic_only, state, group_inputs)
         alpha_before = jnp.exp(state.log_alpha)
-        last = jax.tree.map(lambda x: x[-1], group_batches)
+        last = jax.tree.map(lambda x: x[-1], group_inputs[0])
         with jax.named_scope("actor_update"):
             state, actor_loss = actor_update(state, last, actor_keys[-1], axis_name)
         on_last = jnp.arange(cfg.policy_delay) == cfg.policy_delay - 1
@@ -270,22 +283,58 @@ def update_many(
         )
         return state, metrics
 
-    grouped = jax.tree.map(lambda x: x.reshape(count // cfg.policy_delay, cfg.policy_delay, *x.shape[1:]), batches)
+    grouped = jax.tree.map(lambda x: x.reshape(count // cfg.policy_delay, cfg.policy_delay, *x.shape[1:]),
+                           (batches, drawn))
     state, metrics = jax.lax.scan(group, state, grouped, unroll=unroll)
+    if predraw:
+        state = state.replace(rng=rng)
     return state, jax.tree.map(lambda x: x.reshape(count, *x.shape[2:]), metrics)
 
 
+def draw_ahead(state: AgentState, count: int, batch_size: int) -> tuple[jax.Array, Any]:
+    """What `count` critic updates in a row draw, at once: (the rng after them, (drawn, actor keys)).
+
+    The same key chain and the same numbers as one `critic_update` after another (each splits
+    the rng as (next rng, target key, actor key)): a small scan of key splits, then one vmapped
+    draw, outside the update loop. (Unrolling the chain compiles 0.9 s longer on the CPU.)
+    Leading axis `count`.
+    """
+    cfg = state.config
+
+    def next_keys(rng, _):
+        rng, target_key, actor_key = jax.random.split(rng, 3)
+        return rng, (target_key, actor_key)
+
+    rng, (target_keys, actor_keys) = jax.lax.scan(next_keys, state.rng, length=count)
+    draw = ALGORITHMS[cfg.algo].draw
+    return rng, (jax.vmap(lambda k: draw(cfg, k, batch_size, state.act_dim))(target_keys), actor_keys)
+
+
+def target_from_key(nets: Networks, state: AgentState, batch: Transition, key: jax.Array) -> jax.Array:
+    """The algorithm's y, its random numbers drawn from `key` as `critic_update` draws them."""
+    algorithm = ALGORITHMS[state.config.algo]
+    return algorithm.target(nets, state, batch, algorithm.draw(state.config, key, batch.reward.shape[0], state.act_dim))
+
+
 def critic_update(
-    state: AgentState, batch: Transition, axis_name: Any = None
+    state: AgentState, batch: Transition, axis_name: Any = None, drawn: Any = None
 ) -> tuple[AgentState, jax.Array, dict[str, jax.Array]]:
-    """Every critic regresses on the algorithm's y: (state, the actor's key for this update, metrics)."""
+    """Every critic regresses on the algorithm's y: (state, the actor's key for this update, metrics).
+
+    `drawn`, (target draw, actor key) from `draw_ahead`, replaces drawing from (and advancing)
+    state.rng; the caller then sets the rng.
+    """
     cfg = state.config
     nets = make_networks(cfg, state.act_dim)
     _, critic_tx, _ = _optimizers(cfg)
-    rng, target_key, actor_key = jax.random.split(state.rng, 3)
-
-    # Built from the target networks outside the loss, so y is a constant for the critic gradient.
-    y = ALGORITHMS[cfg.algo].target(nets, state, batch, target_key)
+    if drawn is None:
+        rng, target_key, actor_key = jax.random.split(state.rng, 3)
+        # Built from the target networks outside the loss, so y is a constant for the critic gradient.
+        y = target_from_key(nets, state, batch, target_key)
+        state = state.replace(rng=rng)
+    else:
+        target_drawn, actor_key = drawn
+        y = ALGORITHMS[cfg.algo].target(nets, state, batch, target_drawn)
 
     def critic_loss_fn(params):
         q = nets.critics.apply(params, batch.obs, batch.action)  # (N, B)
@@ -303,7 +352,6 @@ def critic_update(
         critic_params=optax.apply_updates(state.critic_params, updates),
         critic_opt_state=critic_opt_state,
         step=state.step + 1,
-        rng=rng,
     )
     q_mean, target_mean = jnp.mean(q), jnp.mean(y)
     if axis_name is not None:
@@ -380,13 +428,22 @@ def critics_subset(nets: Networks, params: Any, members: jax.Array, obs: jax.Arr
     return nets.critics.clone(n=members.shape[0]).apply(chosen, obs, act)
 
 
-def smoothed_target_action(nets: Networks, state: AgentState, next_obs: jax.Array, key: jax.Array) -> jax.Array:
-    """TD3's target policy smoothing: pi'(s') + clip(N(0, sigma), -c, c), clipped to [-1, 1]."""
-    cfg = state.config
-    a = nets.actor.apply(state.target_actor_params, next_obs)
-    noise = cfg.target_noise * jax.random.normal(key, a.shape, a.dtype)
-    noise = jnp.clip(noise, -cfg.target_noise_clip, cfg.target_noise_clip)
-    return jnp.clip(a + noise, -1.0, 1.0)
+def standard_normal(key: jax.Array, batch_size: int, act_dim: int) -> jax.Array:
+    """jax.random.normal(key, (batch_size, act_dim)), the same numbers, drawn flat and reshaped:
+    `draw_ahead` vmaps it, and XLA's CPU backend takes seconds longer to compile random bits of
+    three dimensions than of two."""
+    return jax.random.normal(key, (batch_size * act_dim,)).reshape(batch_size, act_dim)
+
+
+def smoothing_noise(config: AgentConfig, key: jax.Array, batch_size: int, act_dim: int) -> jax.Array:
+    """TD3's target policy smoothing noise: clip(N(0, sigma), -c, c), shape (batch_size, act_dim)."""
+    noise = config.target_noise * standard_normal(key, batch_size, act_dim)
+    return jnp.clip(noise, -config.target_noise_clip, config.target_noise_clip)
+
+
+def smoothed_target_action(nets: Networks, state: AgentState, next_obs: jax.Array, noise: jax.Array) -> jax.Array:
+    """pi'(s') + smoothing noise, clipped to [-1, 1]."""
+    return jnp.clip(nets.actor.apply(state.target_actor_params, next_obs) + noise, -1.0, 1.0)
 
 
 def bellman(config: AgentConfig, batch: Transition, next_q: jax.Array) -> jax.Array:
@@ -394,21 +451,22 @@ def bellman(config: AgentConfig, batch: Transition, next_q: jax.Array) -> jax.Ar
     return batch.reward + config.gamma * (1.0 - batch.terminated) * next_q
 
 
-def _clipped_double_q_target(nets, state, batch, noise_key, members):
-    next_action = smoothed_target_action(nets, state, batch.next_obs, noise_key)
-    next_q = critics_subset(nets, state.target_critic_params, members, batch.next_obs, next_action)
+def clipped_double_q_target(nets, state, batch, drawn):
+    """min of the drawn pair of target critics at the smoothed target action: TD3's and RE-TD3's y."""
+    next_action = smoothed_target_action(nets, state, batch.next_obs, drawn["noise"])
+    next_q = critics_subset(nets, state.target_critic_params, drawn["pair"], batch.next_obs, next_action)
     return bellman(state.config, batch, jnp.min(next_q, axis=0))
 
 
-def td3_target(nets, state, batch, key):
+def td3_draw(config, key, batch_size, act_dim):
     noise_key, _ = jax.random.split(key)  # RE-TD3's key layout, so both draw the same noise
-    return _clipped_double_q_target(nets, state, batch, noise_key, jnp.array([0, 1], jnp.int32))
+    return {"noise": smoothing_noise(config, noise_key, batch_size, act_dim), "pair": jnp.array([0, 1], jnp.int32)}
 
 
-def retd3_target(nets, state, batch, key):
+def retd3_draw(config, key, batch_size, act_dim):
     noise_key, pair_key = jax.random.split(key)
-    pair = select_pair(pair_key, state.config.n_critics)
-    return _clipped_double_q_target(nets, state, batch, noise_key, pair)
+    return {"noise": smoothing_noise(config, noise_key, batch_size, act_dim),
+            "pair": select_pair(pair_key, config.n_critics)}
 
 
 def td3_actor_loss(actor_params, nets, state, batch, key):
@@ -422,14 +480,23 @@ def retd3_actor_loss(actor_params, nets, state, batch, key):
     return -jnp.mean(nets.critics.apply(state.critic_params, batch.obs, action))  # over critics and batch
 
 
-def ddpg_target(nets, state, batch, key):
+def ddpg_target(nets, state, batch, drawn):
     next_action = nets.actor.apply(state.target_actor_params, batch.next_obs)
     next_q = critics_subset(nets, state.target_critic_params, jnp.array([0], jnp.int32), batch.next_obs, next_action)
     return bellman(state.config, batch, next_q[0])
 
 
-def sac_target(nets, state, batch, key):
-    next_action, next_log_prob = nets.actor.apply(state.actor_params, batch.next_obs, key, method=nets.actor.sample)
+def no_draw(config, key, batch_size, act_dim):
+    return ()
+
+
+def sac_draw(config, key, batch_size, act_dim):
+    return standard_normal(key, batch_size, act_dim)  # the numbers SquashedGaussianActor.sample draws
+
+
+def sac_target(nets, state, batch, drawn):
+    next_action, next_log_prob = nets.actor.apply(state.actor_params, batch.next_obs, drawn,
+                                                  method=nets.actor.sample_from_noise)
     next_q = nets.critics.apply(state.target_critic_params, batch.next_obs, next_action)  # (2, B)
     alpha = jnp.exp(state.log_alpha)
     return bellman(state.config, batch, jnp.min(next_q, axis=0) - alpha * next_log_prob)
@@ -451,14 +518,15 @@ def explore_by_sampling(config, actor_params, obs, key):
 
 
 class Algorithm(NamedTuple):
+    draw: Callable[..., Any]
     target: Callable[..., jax.Array]
     actor_loss: Callable[..., jax.Array]
     explore: Callable[..., jax.Array]
 
 
 ALGORITHMS: dict[str, Algorithm] = {
-    "ddpg": Algorithm(target=ddpg_target, actor_loss=td3_actor_loss, explore=explore_with_noise),
-    "td3": Algorithm(target=td3_target, actor_loss=td3_actor_loss, explore=explore_with_noise),
-    "retd3": Algorithm(target=retd3_target, actor_loss=retd3_actor_loss, explore=explore_with_noise),
-    "sac": Algorithm(target=sac_target, actor_loss=sac_actor_loss, explore=explore_by_sampling),
+    "ddpg": Algorithm(no_draw, ddpg_target, td3_actor_loss, explore_with_noise),
+    "td3": Algorithm(td3_draw, clipped_double_q_target, td3_actor_loss, explore_with_noise),
+    "retd3": Algorithm(retd3_draw, clipped_double_q_target, retd3_actor_loss, explore_with_noise),
+    "sac": Algorithm(sac_draw, sac_target, sac_actor_loss, explore_by_sampling),
 }
