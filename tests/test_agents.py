@@ -365,7 +365,7 @@ def test_update_losses_and_soft_targets_against_numpy(algo, n):
     state1, m = _jit_update(state0, batch)
 
     # The update's documented key layout lets us rebuild the exact target it regressed on.
-    _, target_key, _ = jax.random.split(state0.rng, 3)
+    target_key, _ = off_policy.update_keys(state0.rng, state0.step)
     noise_key, pair_key = jax.random.split(target_key)
     refs = np_target_all_pairs(state0, batch, jax.random.normal(noise_key, (B, ACT)))
     pair = (0, 1) if algo == "td3" else tuple(sorted(np.asarray(off_policy.select_pair(pair_key, n)).tolist()))
@@ -375,7 +375,8 @@ def test_update_losses_and_soft_targets_against_numpy(algo, n):
     np.testing.assert_allclose(m["q_mean"], q.mean(), rtol=1e-4, atol=1e-5)
     # Every critic regresses on the same y; the loss sums the critics' batch-mean squared errors.
     np.testing.assert_allclose(m["critic_loss"], np.sum(np.mean((q - y) ** 2, axis=-1)), rtol=1e-4)
-    assert int(state1.step) == 1 and not np.array_equal(state1.rng, state0.rng)
+    assert int(state1.step) == 1 and np.array_equal(state1.rng, state0.rng)  # the counter moves, not the key
+    assert not np.array_equal(off_policy.update_keys(state1.rng, state1.step)[0], target_key)
 
     state2, _ = _jit_update(state1, batch)
     state3, m = _jit_update(state2, batch)  # policy_delay = 3: the actor and targets move now
@@ -488,7 +489,7 @@ def test_sac_target_and_actor_loss_against_numpy():
     state = make_state(n_critics=2, algo="sac", policy_delay=1, alpha=0.3)
     batch = make_batch(13)
     new, m = _jit_update(state, batch)
-    _, target_key, actor_key = jax.random.split(state.rng, 3)  # update's documented key layout
+    target_key, actor_key = off_policy.update_keys(state.rng, state.step)  # update's documented key layout
     # Target: the CURRENT actor samples a' at s'; the two target critics' min minus alpha log pi.
     a_next, logp_next = np_sac_sample(state.actor_params, batch.next_obs, jax.random.normal(target_key, (B, ACT)))
     q_next = np_critics(state.target_critic_params, batch.next_obs, a_next)

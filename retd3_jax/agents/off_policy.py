@@ -132,7 +132,7 @@ class AgentState:
     log_alpha: jax.Array  # SAC's log-temperature (constant unless auto_alpha; unused by the others)
     alpha_opt_state: Any
     step: jax.Array  # int32: critic updates done so far
-    rng: jax.Array
+    rng: jax.Array  # constant: update number k draws from fold_in(rng, k) (`update_keys`)
     config: AgentConfig = struct.field(pytree_node=False)
     act_dim: int = struct.field(pytree_node=False)
 
@@ -210,9 +210,9 @@ def update(
 ) -> tuple[AgentState, dict[str, jax.Array]]:
     """One critic update; plus, every `policy_delay`-th call, one actor update and the soft target update.
 
-    The update rng is split as (next rng, target key, actor key), and each
-    algorithm's target splits its key as (noise key, pair key): tests rely on
-    this layout to reproduce the noise and the pair an update drew.
+    Its keys are `update_keys(state.rng, state.step)`, and RE-TD3's and TD3's draws split the
+    target key as (noise key, pair key): tests rely on this layout to reproduce the noise and
+    the pair an update drew.
 
     Metrics: critic_loss (the optimised sum over critics), actor_loss (0 on
     steps without an actor update), actor_updated (1.0 / 0.0, to average
@@ -243,13 +243,13 @@ def update_many(
 ) -> tuple[AgentState, dict[str, jax.Array]]:
     """`update` on each of batches[0], batches[1], ... in turn; metrics stacked along that axis.
 
-    Equal to a `lax.scan` of `update` (the same numbers, the same final rng), but when the count
+    Equal to a `lax.scan` of `update` (the same numbers), but when the count
     is a multiple of `policy_delay` and `state.step` is too (always so in training, whose step
     advances by that count), it scans groups of policy_delay critic updates followed by the
     actor's, with no per-update `lax.cond`, and draws every update's random numbers before the
     scan (`draw_ahead`). Both for the GPU, where at our batch sizes kernel launches and host
     round trips cost more than the arithmetic: every cond waits for its predicate to reach the
-    host, and PRNG key arithmetic was about a quarter of a critic update's kernels.
+    host, and PRNG key arithmetic was about a quarter of a critic update's kernels (CPU count).
     `predraw=False` keeps the drawing inside each update (to measure it). `unroll` is the scan's
     (a speed/compile-time trade).
     """
@@ -257,10 +257,7 @@ def update_many(
     count = batches.reward.shape[0]
     if count % cfg.policy_delay:
         return jax.lax.scan(lambda s, b: update(s, b, axis_name), state, batches, unroll=unroll)
-    if predraw:
-        rng, drawn = draw_ahead(state, count, batches.reward.shape[1])
-    else:
-        rng, drawn = state.rng, None
+    drawn = draw_ahead(state, count, batches.reward.shape[1]) if predraw else None
 
     def critic_only(state, batch_and_drawn):
         batch, drawn = batch_and_drawn
@@ -286,28 +283,32 @@ def update_many(
     grouped = jax.tree.map(lambda x: x.reshape(count // cfg.policy_delay, cfg.policy_delay, *x.shape[1:]),
                            (batches, drawn))
     state, metrics = jax.lax.scan(group, state, grouped, unroll=unroll)
-    if predraw:
-        state = state.replace(rng=rng)
     return state, jax.tree.map(lambda x: x.reshape(count, *x.shape[2:]), metrics)
 
 
-def draw_ahead(state: AgentState, count: int, batch_size: int) -> tuple[jax.Array, Any]:
-    """What `count` critic updates in a row draw, at once: (the rng after them, (drawn, actor keys)).
+def update_keys(rng: jax.Array, step: jax.Array) -> tuple[jax.Array, jax.Array]:
+    """(target key, actor key) of update number `step`.
 
-    The same key chain and the same numbers as one `critic_update` after another (each splits
-    the rng as (next rng, target key, actor key)): a small scan of key splits, then one vmapped
-    draw, outside the update loop. (Unrolling the chain compiles 0.9 s longer on the CPU.)
-    Leading axis `count`.
+    A counter rather than a chain of splits, so that the keys of many updates can be made at
+    once, in parallel (`draw_ahead`).
+    """
+    target_key, actor_key = jax.random.split(jax.random.fold_in(rng, step))
+    return target_key, actor_key
+
+
+def draw_ahead(state: AgentState, count: int, batch_size: int) -> tuple[Any, jax.Array]:
+    """What the next `count` critic updates draw, in one vmapped draw: (target draws, actor keys).
+
+    The same numbers as one `critic_update` after another; leading axis `count`.
     """
     cfg = state.config
-
-    def next_keys(rng, _):
-        rng, target_key, actor_key = jax.random.split(rng, 3)
-        return rng, (target_key, actor_key)
-
-    rng, (target_keys, actor_keys) = jax.lax.scan(next_keys, state.rng, length=count)
     draw = ALGORITHMS[cfg.algo].draw
-    return rng, (jax.vmap(lambda k: draw(cfg, k, batch_size, state.act_dim))(target_keys), actor_keys)
+
+    def one(step):
+        target_key, actor_key = update_keys(state.rng, step)
+        return draw(cfg, target_key, batch_size, state.act_dim), actor_key
+
+    return jax.vmap(one)(state.step + jnp.arange(count, dtype=state.step.dtype))
 
 
 def target_from_key(nets: Networks, state: AgentState, batch: Transition, key: jax.Array) -> jax.Array:
@@ -321,17 +322,15 @@ def critic_update(
 ) -> tuple[AgentState, jax.Array, dict[str, jax.Array]]:
     """Every critic regresses on the algorithm's y: (state, the actor's key for this update, metrics).
 
-    `drawn`, (target draw, actor key) from `draw_ahead`, replaces drawing from (and advancing)
-    state.rng; the caller then sets the rng.
+    `drawn`, (target draw, actor key) from `draw_ahead`, replaces drawing them here.
     """
     cfg = state.config
     nets = make_networks(cfg, state.act_dim)
     _, critic_tx, _ = _optimizers(cfg)
+    # y is built from the target networks outside the loss: a constant for the critic gradient.
     if drawn is None:
-        rng, target_key, actor_key = jax.random.split(state.rng, 3)
-        # Built from the target networks outside the loss, so y is a constant for the critic gradient.
+        target_key, actor_key = update_keys(state.rng, state.step)
         y = target_from_key(nets, state, batch, target_key)
-        state = state.replace(rng=rng)
     else:
         target_drawn, actor_key = drawn
         y = ALGORITHMS[cfg.algo].target(nets, state, batch, target_drawn)
