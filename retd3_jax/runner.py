@@ -287,6 +287,14 @@ def load_run_config(run_dir: Path, overrides: dict[str, Any]) -> dict[str, Any]:
 # ------------------------------------------------------------------------------------------------
 
 
+# Only for runs whose config predates the start_states entry (see load_run_config): their
+# checkpoints hold the start-state arrays of whichever choice they trained with.
+LEGACY_START_STATES_HINT = (
+    "this run's config predates --start-states, so fixed start states were assumed; runs saved on "
+    "2026-12-20 trained with fresh start states: resume those with --start-states fresh"
+)
+
+
 class Checkpoints:
     """Orbax checkpoints of the whole training state; the replay buffer only if asked for."""
 
@@ -320,8 +328,10 @@ class Checkpoints:
         self.manager.save(step, args=self._ocp.args.StandardSave(item), force=True)
         self.manager.wait_until_finished()
 
-    def load(self, template_ts, host_template: dict[str, float]):
+    def load(self, template_ts, host_template: dict[str, float], hint: str = ""):
         """Read and check the latest checkpoint against the run's shapes (arrays or ShapeDtypeStructs).
+
+        `hint`, if given, ends the error message of a checkpoint that does not fit.
 
         Called before anything compiles, so that a corrupt or mismatched checkpoint is an error at
         once rather than after minutes of compilation.
@@ -345,8 +355,8 @@ class Checkpoints:
         except Exception as e:  # orbax raises many types for unreadable or mismatched files
             raise RunError(
                 f"checkpoint {step} in {self.manager.directory} is corrupt or does not fit this run's "
-                f"networks/critics/envs ({type(e).__name__}: {str(e).splitlines()[0][:300] if str(e) else ''}); "
-                f"runs saved on 2026-12-20 without a start_states entry trained with fresh start states: resume those with --start-states fresh"
+                f"networks/critics/envs ({type(e).__name__}: {str(e).splitlines()[0][:300] if str(e) else ''})"
+                + (f"; {hint}" if hint else "")
             ) from e
         return stored, step, {k: float(v) for k, v in item["host"].items()}
 
@@ -546,8 +556,10 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
     with _timed(seconds, "compile"):
         shapes = jax.block_until_ready(init(keys)) if sharded else jax.eval_shape(init, keys)
     if resume:  # a bad checkpoint is refused before anything is compiled for minutes
+        saved_without_start_states = "start_states" not in json.loads((run_dir / CONFIG_FILE).read_text())
+        hint = LEGACY_START_STATES_HINT if saved_without_start_states and cfg["start_states"] == "fixed" else ""
         with _timed(seconds, "init"):
-            stored, start_step, host = checkpoints.load(shapes, host)
+            stored, start_step, host = checkpoints.load(shapes, host, hint)
         # Only now: a resume refused above leaves the run directory as it was.
         (run_dir / CONFIG_FILE).write_text(json.dumps(cfg, indent=2) + "\n")
     pool = concurrent.futures.ThreadPoolExecutor(2)

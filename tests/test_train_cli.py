@@ -329,6 +329,10 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path):
     assert seed0[0] == 128 and seed0[-1] == summary["env_steps"]  # none lost before the checkpoint
 
 
+# When orbax gives up on the corrupt files it closes its event loop while tensorstore reads are
+# still pending; their callbacks then raise "Event loop is closed" into the void (orbax internals,
+# harmless: the restore has already failed and been reported). Only those are silenced.
+@pytest.mark.filterwarnings("ignore:Exception ignored in:pytest.PytestUnraisableExceptionWarning")
 def test_bad_checkpoints_are_clear_errors(finished_run, tmp_path, capsys, monkeypatch):
     run = tmp_path / "copy"
     shutil.copytree(finished_run, run)
@@ -345,7 +349,12 @@ def test_bad_checkpoints_are_clear_errors(finished_run, tmp_path, capsys, monkey
     cfg = json.loads((run / "config.json").read_text())
     (run / "config.json").write_text(json.dumps(dict(cfg, hidden=[16, 16])))
     assert train.main(["--resume", str(run), "--total-steps", "5000"]) == 2
-    assert "does not fit" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "does not fit" in err and "--start-states fresh" not in err  # the hint is for old configs only
+    # A config from before start_states existed: fixed starts are assumed, and the error says so.
+    (run / "config.json").write_text(json.dumps({k: v for k, v in cfg.items() if k != "start_states"} | {"hidden": [16, 16]}))
+    assert train.main(["--resume", str(run), "--total-steps", "5000"]) == 2
+    assert "resume those with --start-states fresh" in capsys.readouterr().err
     (run / "config.json").write_text(json.dumps(cfg))
     # Corrupt array data.
     for p in (run / "checkpoints").rglob("*"):
