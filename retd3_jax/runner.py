@@ -156,13 +156,6 @@ def validate(cfg: dict[str, Any]) -> None:
                          f"critic(s), got {cfg['n_critics']}")
     if not cfg["alpha"] > 0:
         raise ValueError(f"{flag('alpha')} must be > 0, got {cfg['alpha']!r}")
-    # The device counts env steps and gradient updates in int32 (JAX's default without x64), and a
-    # run may overshoot total_steps by up to one chunk.
-    counted_steps = cfg["total_steps"] + cfg["num_envs"] * cfg["steps_per_chunk"]
-    counted_updates = (cfg["total_steps"] // cfg["num_envs"] + cfg["steps_per_chunk"]) * cfg["updates_per_step"]
-    if max(counted_steps, counted_updates) > INT32_MAX:
-        raise ValueError(f"{flag('total_steps')} {cfg['total_steps']} is too large: env steps and gradient updates "
-                         f"are counted in int32 on the device, at most {INT32_MAX} including the last chunk")
     if cfg["batch_size"] > cfg["buffer_size"]:
         raise ValueError(f"{flag('batch_size')} {cfg['batch_size']} is larger than {flag('buffer_size')} {cfg['buffer_size']}")
     if cfg["num_envs"] > cfg["buffer_size"]:
@@ -188,6 +181,19 @@ def validate(cfg: dict[str, Any]) -> None:
             ppo_config(cfg)
         except ValueError as e:
             raise ValueError(f"PPO hyperparameters: {e}") from None
+    # The device counts env steps and gradient updates in int32 (JAX's default without x64), and a
+    # run may overshoot total_steps by up to one chunk.
+    if cfg["algo"] == "ppo":
+        pcfg = ppo_config(cfg)
+        counted_steps = cfg["total_steps"] + pcfg.transitions_per_chunk
+        iterations = -(-counted_steps // (cfg["num_envs"] * pcfg.ppo.unroll_length))
+        counted_updates = iterations * pcfg.ppo.update_epochs * pcfg.ppo.num_minibatches
+    else:
+        counted_steps = cfg["total_steps"] + cfg["num_envs"] * cfg["steps_per_chunk"]
+        counted_updates = (cfg["total_steps"] // cfg["num_envs"] + cfg["steps_per_chunk"]) * cfg["updates_per_step"]
+    if max(counted_steps, counted_updates) > INT32_MAX:
+        raise ValueError(f"{flag('total_steps')} {cfg['total_steps']} is too large: env steps and gradient updates "
+                         f"are counted in int32 on the device, at most {INT32_MAX} including the last chunk")
     ndev = jax.device_count()
     if cfg["num_envs"] % ndev:
         raise ValueError(f"{flag('num_envs')} {cfg['num_envs']} does not divide across {ndev} devices")

@@ -62,6 +62,14 @@ def test_bad_flags_are_refused_naming_the_flag(argv, message, capsys, tmp_path):
     assert not any(tmp_path.iterdir())  # nothing was started
 
 
+def test_int32_guard_counts_ppo_chunks_as_whole_rollouts():
+    # A PPO chunk is whole rollouts (here 1e9 transitions), so a run may overshoot by that much.
+    ppo = {"algo": "ppo", "num_envs": 100_000, "ppo_unroll_length": 10_000}
+    runner.resolve_config({**ppo, "total_steps": 1_000_000_000})  # 1e9 + one 1e9 chunk fits in int32
+    with pytest.raises(ValueError, match="--total-steps"):
+        runner.resolve_config({**ppo, "total_steps": 1_200_000_000})
+
+
 def test_presets_resolve_to_documented_sizes():
     paper = runner.resolve_config({"preset": "paper"})
     assert (paper["num_envs"], paper["batch_size"], paper["updates_per_step"]) == (1, 256, 1)
