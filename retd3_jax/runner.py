@@ -178,13 +178,12 @@ def validate(cfg: dict[str, Any]) -> None:
             raise ValueError(f"{flag('algo')} ppo runs on one device for now; jax sees {jax.device_count()} "
                              "(restrict it, e.g. CUDA_VISIBLE_DEVICES=0)")
         try:
-            ppo_config(cfg)
+            pcfg = ppo_config(cfg)
         except ValueError as e:
             raise ValueError(f"PPO hyperparameters: {e}") from None
     # The device counts env steps and gradient updates in int32 (JAX's default without x64), and a
     # run may overshoot total_steps by up to one chunk.
     if cfg["algo"] == "ppo":
-        pcfg = ppo_config(cfg)
         counted_steps = cfg["total_steps"] + pcfg.transitions_per_chunk
         iterations = -(-counted_steps // (cfg["num_envs"] * pcfg.ppo.unroll_length))
         counted_updates = iterations * pcfg.ppo.update_epochs * pcfg.ppo.num_minibatches
