@@ -300,6 +300,16 @@ LEGACY_START_STATES_HINT = (
 )
 
 
+def _check_fits(stored: dict[str, Any], wanted: dict[str, Any]) -> None:
+    """Raise ValueError unless `stored` (arrays or their metadata) has `wanted`'s keys, shapes and dtypes."""
+    if set(stored) != set(wanted):
+        raise ValueError(f"{len(stored)} arrays stored, this run has {len(wanted)}")
+    for key, want in wanted.items():
+        have = stored[key]
+        if tuple(have.shape) != tuple(want.shape) or np.dtype(have.dtype) != np.dtype(want.dtype):
+            raise ValueError(f"array {key}: stored {tuple(have.shape)} {have.dtype}, run needs {want.shape} {want.dtype}")
+
+
 class Checkpoints:
     """Orbax checkpoints of the whole training state; the replay buffer only if asked for."""
 
@@ -311,6 +321,7 @@ class Checkpoints:
         self.manager = ocp.CheckpointManager(
             directory.absolute(),
             options=ocp.CheckpointManagerOptions(max_to_keep=2, enable_async_checkpointing=False),
+            item_handlers=ocp.StandardCheckpointHandler(),  # lets `load` read the stored shapes alone
         )
 
     def _tree(self, ts) -> dict[str, Any]:
@@ -350,13 +361,12 @@ class Checkpoints:
             {"state": self._flat(self._tree(template_ts)), "host": {k: np.float64(v) for k, v in host_template.items()}},
         )
         try:
+            # Shapes first, from the metadata: a checkpoint of other networks is refused without
+            # reading (or failing to read) its arrays.
+            _check_fits(self.manager.item_metadata(step).tree["state"], abstract["state"])
             item = self.manager.restore(step, args=self._ocp.args.StandardRestore(abstract))
             stored = item["state"]
-            if set(stored) != set(abstract["state"]):
-                raise ValueError(f"{len(stored)} arrays stored, this run has {len(abstract['state'])}")
-            for key, want in abstract["state"].items():
-                if stored[key].shape != want.shape or stored[key].dtype != want.dtype:
-                    raise ValueError(f"array {key}: stored {stored[key].shape} {stored[key].dtype}, run needs {want.shape} {want.dtype}")
+            _check_fits(stored, abstract["state"])
         except Exception as e:  # orbax raises many types for unreadable or mismatched files
             raise RunError(
                 f"checkpoint {step} in {self.manager.directory} is corrupt or does not fit this run's "
@@ -548,6 +558,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
     host = {"wall_time": 0.0}
     start_step = None
     if resume and checkpoints.latest_step() is None:
+        checkpoints.close()
         raise RunError(f"--resume {run_dir}: the run has no checkpoint yet; nothing to continue")
     # XLA compiles outside the GIL, so on one device init, the chunk and the evaluation compile
     # side by side from shapes alone (docs/benchmarks.md, "Where the compile time goes"). Tracing
@@ -563,8 +574,12 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
     if resume:  # a bad checkpoint is refused before anything is compiled for minutes
         saved_without_start_states = "start_states" not in json.loads((run_dir / CONFIG_FILE).read_text())
         hint = LEGACY_START_STATES_HINT if saved_without_start_states and cfg["start_states"] == "fixed" else ""
-        with _timed(seconds, "init"):
-            stored, start_step, host = checkpoints.load(shapes, host, hint)
+        try:
+            with _timed(seconds, "init"):
+                stored, start_step, host = checkpoints.load(shapes, host, hint)
+        except RunError:
+            checkpoints.close()  # a refusal leaves no orbax threads behind in a long-lived process
+            raise
         # Only now: a resume refused above leaves the run directory as it was.
         (run_dir / CONFIG_FILE).write_text(json.dumps(cfg, indent=2) + "\n")
     pool = concurrent.futures.ThreadPoolExecutor(2)

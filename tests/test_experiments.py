@@ -387,7 +387,8 @@ def test_rollout_video_is_the_final_evaluation_episode(exp):
         expected_frames = len(range(0, video["episode_length"] + 1, 2))
         assert video["frames"] == expected_frames
         if path.suffix == ".gif":
-            frames = [np.asarray(f.convert("RGB"), float) for f in ImageSequence.Iterator(Image.open(path))]
+            with Image.open(path) as gif:
+                frames = [np.asarray(f.convert("RGB"), float) for f in ImageSequence.Iterator(gif)]
             assert len(frames) == expected_frames
             assert frames[0].std() > 10 and np.abs(frames[0] - frames[-1]).mean() > 0.5
         else:
@@ -399,7 +400,8 @@ def test_write_video_falls_back_to_gif_without_ffmpeg(tmp_path, monkeypatch):
     frames = [np.full((24, 32, 3), v, np.uint8) for v in (0, 120, 240)]
     path = render.write_video(frames, tmp_path / "v", fps=25)
     assert path == tmp_path / "v.gif"
-    got = [np.asarray(f.convert("RGB")) for f in ImageSequence.Iterator(Image.open(path))]
+    with Image.open(path) as gif:
+        got = [np.asarray(f.convert("RGB")) for f in ImageSequence.Iterator(gif)]
     assert [int(g.mean()) for g in got] == [0, 120, 240]
 
 

@@ -319,9 +319,9 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path):
             time.sleep(0.5)
     finally:
         proc.send_signal(signal.SIGKILL)  # no chance to clean up: the worst case
-        proc.wait()
+        err = proc.communicate()[1].decode()
     steps = _checkpoint_steps(run)
-    assert len(steps) >= 1, proc.stderr.read().decode()[-2000:]
+    assert len(steps) >= 1, err[-2000:]
     last = steps[-1]
 
     target = last + 256
@@ -337,10 +337,6 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path):
     assert seed0[0] == 128 and seed0[-1] == summary["env_steps"]  # none lost before the checkpoint
 
 
-# When orbax gives up on the corrupt files it closes its event loop while tensorstore reads are
-# still pending; their callbacks then raise "Event loop is closed" into the void (orbax internals,
-# harmless: the restore has already failed and been reported). Only those are silenced.
-@pytest.mark.filterwarnings("ignore:Exception ignored in:pytest.PytestUnraisableExceptionWarning")
 def test_bad_checkpoints_are_clear_errors(finished_run, tmp_path, capsys, monkeypatch):
     run = tmp_path / "copy"
     shutil.copytree(finished_run, run)
@@ -364,13 +360,16 @@ def test_bad_checkpoints_are_clear_errors(finished_run, tmp_path, capsys, monkey
     assert train.main(["--resume", str(run), "--total-steps", "5000"]) == 2
     assert "resume those with --start-states fresh" in capsys.readouterr().err
     (run / "config.json").write_text(json.dumps(cfg))
-    # Corrupt array data.
+    # Corrupt array data. In a process of its own: orbax's failed reads leave coroutines on its
+    # event loop until the interpreter exits, and their warnings there once broke pytest's teardown.
     for p in (run / "checkpoints").rglob("*"):
         if p.is_file() and p.stat().st_size > 1000:
             p.write_bytes(b"garbage" * 10)
     before = (run / "config.json").read_text()
-    assert train.main(["--resume", str(run), "--total-steps", "5000"]) == 2
-    assert "corrupt" in capsys.readouterr().err
+    resumed = subprocess.run([sys.executable, str(ROOT / "train.py"), "--resume", str(run), "--total-steps", "5000"],
+                             cwd=ROOT, capture_output=True, text=True, timeout=600, env=os.environ.copy())
+    assert resumed.returncode == 2 and "corrupt" in resumed.stderr, resumed.stderr[-2000:]
+    assert "compiled the training chunk" not in resumed.stdout  # refused before compiling
     assert (run / "config.json").read_text() == before  # a refused resume leaves the run as it was
     # No checkpoint at all.
     shutil.rmtree(run / "checkpoints")
