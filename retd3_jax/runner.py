@@ -301,7 +301,7 @@ LEGACY_START_STATES_HINT = (
 
 
 def _check_fits(stored: dict[str, Any], wanted: dict[str, Any]) -> None:
-    """Raise ValueError unless `stored` (arrays or their metadata) has `wanted`'s keys, shapes and dtypes."""
+    """Raise ValueError unless `stored` (orbax's array metadata) has `wanted`'s keys, shapes and dtypes."""
     if set(stored) != set(wanted):
         raise ValueError(f"{len(stored)} arrays stored, this run has {len(wanted)}")
     for key, want in wanted.items():
@@ -365,15 +365,13 @@ class Checkpoints:
             # reading (or failing to read) its arrays.
             _check_fits(self.manager.item_metadata(step).tree["state"], abstract["state"])
             item = self.manager.restore(step, args=self._ocp.args.StandardRestore(abstract))
-            stored = item["state"]
-            _check_fits(stored, abstract["state"])
         except Exception as e:  # orbax raises many types for unreadable or mismatched files
             raise RunError(
                 f"checkpoint {step} in {self.manager.directory} is corrupt or does not fit this run's "
                 f"networks/critics/envs ({type(e).__name__}: {str(e).splitlines()[0][:300] if str(e) else ''})"
                 + (f"; {hint}" if hint else "")
             ) from e
-        return stored, step, {k: float(v) for k, v in item["host"].items()}
+        return item["state"], step, {k: float(v) for k, v in item["host"].items()}
 
     def apply(self, ts, stored: dict[str, Any]):
         """`ts` (a freshly initialised state) with the arrays `load` read put in."""
@@ -557,30 +555,29 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
     seconds = {"build": time.time() - launch, "init": 0.0, "compile": 0.0, "train": 0.0, "evaluate": 0.0, "checkpoint": 0.0}
     host = {"wall_time": 0.0}
     start_step = None
-    if resume and checkpoints.latest_step() is None:
-        checkpoints.close()
-        raise RunError(f"--resume {run_dir}: the run has no checkpoint yet; nothing to continue")
-    # XLA compiles outside the GIL, so on one device init, the chunk and the evaluation compile
-    # side by side from shapes alone (docs/benchmarks.md, "Where the compile time goes"). Tracing
-    # holds the GIL, so the chunk, needed first, is traced alone before the others start, and
-    # training does not wait for the evaluation: it finishes compiling during the first chunks.
-    # init also runs in its thread as soon as it is compiled: its first run on a GPU pays for
-    # loading the solver libraries' kernels (seconds on an H100), which then overlaps the chunk's
-    # compilation. On several devices the sharded state's layouts are known only from init's
-    # output, so init runs first.
-    sharded = jax.device_count() > 1
-    with _timed(seconds, "compile"):
-        shapes = jax.block_until_ready(init(keys)) if sharded else jax.eval_shape(init, keys)
-    if resume:  # a bad checkpoint is refused before anything is compiled for minutes
-        saved_without_start_states = "start_states" not in json.loads((run_dir / CONFIG_FILE).read_text())
-        hint = LEGACY_START_STATES_HINT if saved_without_start_states and cfg["start_states"] == "fixed" else ""
-        try:
+    try:  # every refused resume closes the manager: no orbax threads left in a long-lived process
+        if resume and checkpoints.latest_step() is None:
+            raise RunError(f"--resume {run_dir}: the run has no checkpoint yet; nothing to continue")
+        # XLA compiles outside the GIL, so on one device init, the chunk and the evaluation compile
+        # side by side from shapes alone (docs/benchmarks.md, "Where the compile time goes"). Tracing
+        # holds the GIL, so the chunk, needed first, is traced alone before the others start, and
+        # training does not wait for the evaluation: it finishes compiling during the first chunks.
+        # init also runs in its thread as soon as it is compiled: its first run on a GPU pays for
+        # loading the solver libraries' kernels (seconds on an H100), which then overlaps the chunk's
+        # compilation. On several devices the sharded state's layouts are known only from init's
+        # output, so init runs first.
+        sharded = jax.device_count() > 1
+        with _timed(seconds, "compile"):
+            shapes = jax.block_until_ready(init(keys)) if sharded else jax.eval_shape(init, keys)
+        if resume:  # a bad checkpoint is refused before anything is compiled for minutes
+            saved_without_start_states = "start_states" not in json.loads((run_dir / CONFIG_FILE).read_text())
+            hint = LEGACY_START_STATES_HINT if saved_without_start_states and cfg["start_states"] == "fixed" else ""
             with _timed(seconds, "init"):
                 stored, start_step, host = checkpoints.load(shapes, host, hint)
-        except RunError:
-            checkpoints.close()  # a refusal leaves no orbax threads behind in a long-lived process
-            raise
-        # Only now: a resume refused above leaves the run directory as it was.
+    except RunError:
+        checkpoints.close()
+        raise
+    if resume:  # only now: a resume refused above leaves the run directory as it was
         (run_dir / CONFIG_FILE).write_text(json.dumps(cfg, indent=2) + "\n")
     pool = concurrent.futures.ThreadPoolExecutor(2)
     with _timed(seconds, "compile"):
