@@ -11,10 +11,13 @@ policy.npz (for validate_pybullet.py), final_eval.npz, reward_curve.png, summary
 
 from __future__ import annotations
 
+import time
+
+STARTED = time.time()  # before the imports: the summary reports what they and the accelerator's start cost
+
 import argparse
 import json
 import sys
-import time
 from pathlib import Path
 
 
@@ -216,7 +219,8 @@ def main(argv: list[str] | None = None) -> int:
               f"can deadlock on MJX batches above {CPU_SAFE_BATCH} with several threads; see train.py)", file=sys.stderr)
     print(f"run directory: {run_dir}")
     try:
-        summary = runner.run(cfg, run_dir, resume=args.resume is not None, fast_compile=args.fast_compile)
+        summary = runner.run(cfg, run_dir, resume=args.resume is not None, fast_compile=args.fast_compile,
+                             started=STARTED)
     except runner.RunError as e:
         print(f"train.py: error: {e}", file=sys.stderr)
         return 2

@@ -530,14 +530,24 @@ FAST_COMPILE_OPTIONS = {"xla_gpu_enable_triton_gemm": False}
 FAST_COMPILE_SIDE_OPTIONS = {**FAST_COMPILE_OPTIONS, "xla_gpu_autotune_level": 0}
 
 
-def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: bool = False) -> dict[str, Any]:
+def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: bool = False,
+        started: float | None = None) -> dict[str, Any]:
     """Train (or continue) the run in `run_dir`; returns the summary.
 
-    Wall-clock figures count from this call, so they include building the env and compiling.
+    Wall-clock figures count from this call, so they include building the env and compiling;
+    `started` (time.time() at process start, as train.py passes it) adds what came before, the
+    imports and the accelerator's start, as the summary's "startup_s".
     `fast_compile` compiles the chunk with FAST_COMPILE_OPTIONS and init and the evaluation with
     FAST_COMPILE_SIDE_OPTIONS (for short runs; the maths is the same).
     """
     launch = time.time()
+    # When each step of a launch finished, in seconds from `launch` (summary.json "timeline_s"):
+    # the phases above overlap in threads, and only their order shows what waited for what.
+    timeline: dict[str, float] = {}
+
+    def mark(event: str) -> None:
+        timeline[event] = round(time.time() - launch, 3)
+
     run_dir.mkdir(parents=True, exist_ok=True)
     if not resume:
         if (run_dir / CONFIG_FILE).exists():
@@ -552,6 +562,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
     # Where this process's wall clock went (summary.json "seconds"): the 1M-steps-in-30-s goal
     # (docs/benchmarks.md) is decided by these, not by the training rate. "build" holds the env,
     # the functions, the checkpoint manager and the first device work (the keys).
+    mark("built")
     seconds = {"build": time.time() - launch, "init": 0.0, "compile": 0.0, "train": 0.0, "evaluate": 0.0, "checkpoint": 0.0}
     host = {"wall_time": 0.0}
     start_step = None
@@ -580,12 +591,27 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
     if resume:  # only now: a resume refused above leaves the run directory as it was
         (run_dir / CONFIG_FILE).write_text(json.dumps(cfg, indent=2) + "\n")
     pool = concurrent.futures.ThreadPoolExecutor(2)
+    options, side_options = (FAST_COMPILE_OPTIONS, FAST_COMPILE_SIDE_OPTIONS) if fast_compile else (None, None)
+
+    def compile_and_run_init():
+        compiled = init.lower(keys).compile(side_options)
+        mark("init compiled")
+        out = jax.block_until_ready(compiled(keys))
+        mark("init ran")
+        return out
+
+    def compile_evaluate(evaluate=evaluate):
+        compiled = evaluate.lower(shapes.agent.actor_params, eval_keys).compile(side_options)
+        mark("evaluation compiled")
+        return compiled
+
     with _timed(seconds, "compile"):
         lowered_chunk = train_chunk.lower(shapes)
-        options, side_options = (FAST_COMPILE_OPTIONS, FAST_COMPILE_SIDE_OPTIONS) if fast_compile else (None, None)
-        initialised = None if sharded else pool.submit(lambda: jax.block_until_ready(init.lower(keys).compile(side_options)(keys)))
-        evaluate = pool.submit(lambda: evaluate.lower(shapes.agent.actor_params, eval_keys).compile(side_options))
+        mark("chunk lowered")
+        initialised = None if sharded else pool.submit(compile_and_run_init)
+        evaluate = pool.submit(compile_evaluate)
         train_chunk = lowered_chunk.compile(options)
+        mark("chunk compiled")
     pool.shutdown(wait=False)
     print(f"compiled the training chunk in {seconds['compile']:.1f} s{' (--fast-compile)' if fast_compile else ''} "
           "(init and the evaluation compile on meanwhile)")
@@ -595,6 +621,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
             ts = checkpoints.apply(ts, stored)
             print(f"resumed {run_dir} at {start_step:,} env steps")
         log = MetricsLog(run_dir, start_step if resume else None)
+    mark("training starts")
 
     env_steps = int(np.asarray(ts.env_steps)[0])
     total = cfg["total_steps"]
@@ -617,6 +644,8 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
             ts, metrics = train_chunk(ts)
             metrics = jax.tree.map(np.asarray, metrics)
             env_steps = int(metrics["env_steps"][0])
+            if "first chunk done" not in timeline:
+                mark("first chunk done")
             chunk_s = time.time() - chunk_start
             seconds["train"] += chunk_s
             sps = per_chunk * len(seeds) / chunk_s
@@ -658,8 +687,11 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
         print(f"stopped at {env_steps:,} env steps; {saved}. Continue with: python train.py --resume {run_dir}")
         return {"stopped": True, "env_steps": env_steps}
 
+    mark("training done")
     final = last_evaluation[1] if last_evaluation and last_evaluation[0] == env_steps else None
-    return finish(cfg, run_dir, env, ts, _compiled(evaluate, seconds), eval_keys, log.rows, t0, seconds, final)
+    startup = None if started is None else launch - started
+    return finish(cfg, run_dir, env, ts, _compiled(evaluate, seconds), eval_keys, log.rows, t0, seconds, final,
+                  launch={"startup_s": startup, "timeline_s": timeline})
 
 
 def make_functions(cfg: dict[str, Any], env) -> tuple[Any, Any, int, Any]:
@@ -700,9 +732,10 @@ def evaluation_key(seed: int) -> jax.Array:
 
 
 def finish(cfg, run_dir: Path, env, ts, evaluate, eval_keys, rows, t0: float, seconds: dict[str, float],
-           result=None) -> dict[str, Any]:
+           result=None, launch: dict[str, Any] | None = None) -> dict[str, Any]:
     """The final evaluation (`result`, if the loop's last one was at the final step: the same
-    params and keys would give the same episodes), policy files, reward curve and summary."""
+    params and keys would give the same episodes), policy files, reward curve and summary
+    (`launch`: extra summary entries about the process's start)."""
     finish_start = time.time()
     seeds = list(cfg["seeds"])
     if result is None:
@@ -728,6 +761,7 @@ def finish(cfg, run_dir: Path, env, ts, evaluate, eval_keys, rows, t0: float, se
         **{k: float(np.mean([p[k] for p in per_seed])) for k in keys},
         **{f"{k}_std": float(np.std([p[k] for p in per_seed])) for k in keys},
         "per_seed": per_seed, "run_dir": str(run_dir),
+        **(launch or {}),
     }
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(format_summary(summary))
@@ -754,6 +788,8 @@ def format_summary(s: dict[str, Any]) -> str:
         f"COM band <= {WALKING_GAIT['eval_com_band']} m)",
         *(["wall clock (process)   " + ", ".join(f"{k} {v:.1f} s" for k, v in s["seconds"].items())]
           if "seconds" in s else []),
+        *([f"before the run         {s['startup_s']:.1f} s (imports, accelerator start); "
+           f"{s['startup_s'] + s['wall_clock_s']:.1f} s in all"] if s.get("startup_s") is not None else []),
         f"run directory          {s['run_dir']}  (policy.npz, reward_curve.png, metrics.csv)",
     ])
 

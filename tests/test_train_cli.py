@@ -132,6 +132,13 @@ def test_a_run_writes_every_artefact(finished_run):
     assert sum(seconds.values()) <= summary["wall_clock_s"] + 1e-3
     # nothing large goes untimed (on the GPU 4.5 s once did: the keys and the checkpoint manager)
     assert sum(seconds.values()) >= 0.9 * summary["wall_clock_s"], (seconds, summary["wall_clock_s"])
+    # The launch's timeline keeps its causal order: what waits for what is read from it.
+    t = summary["timeline_s"]
+    assert t["built"] <= t["chunk lowered"] <= t["chunk compiled"] <= t["training starts"], t
+    assert t["training starts"] <= t["first chunk done"] <= t["training done"] <= summary["wall_clock_s"], t
+    assert t["chunk lowered"] <= t["init compiled"] <= t["init ran"] <= t["training starts"], t
+    assert t["chunk lowered"] <= t["evaluation compiled"] <= t["training done"], t
+    assert summary["startup_s"] >= 0  # train.main passes the process's start: the imports came before
     assert (run / "reward_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     traces = np.load(run / "final_eval.npz")
     assert traces["metric_com_height"].shape[:2] == (2, 1)
