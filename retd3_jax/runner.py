@@ -590,7 +590,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
         raise
     if resume:  # only now: a resume refused above leaves the run directory as it was
         (run_dir / CONFIG_FILE).write_text(json.dumps(cfg, indent=2) + "\n")
-    pool = concurrent.futures.ThreadPoolExecutor(2)
+    pool = concurrent.futures.ThreadPoolExecutor(3)
     options, side_options = (FAST_COMPILE_OPTIONS, FAST_COMPILE_SIDE_OPTIONS) if fast_compile else (None, None)
 
     def compile_and_run_init():
@@ -610,6 +610,9 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
         mark("chunk lowered")
         initialised = None if sharded else pool.submit(compile_and_run_init)
         evaluate = pool.submit(compile_evaluate)
+        # Opening the log imports TensorBoard's writer: 3.4 s on the H200's host, on the critical
+        # path when it followed the compilation (docs/benchmarks.md, "The launch, step by step").
+        opened_log = pool.submit(MetricsLog, run_dir, start_step if resume else None)
         train_chunk = lowered_chunk.compile(options)
         mark("chunk compiled")
     pool.shutdown(wait=False)
@@ -620,7 +623,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
         if resume:
             ts = checkpoints.apply(ts, stored)
             print(f"resumed {run_dir} at {start_step:,} env steps")
-        log = MetricsLog(run_dir, start_step if resume else None)
+        log = opened_log.result()
     mark("training starts")
 
     env_steps = int(np.asarray(ts.env_steps)[0])
