@@ -182,24 +182,6 @@ def avoid_cpu_deadlock(batch: int) -> bool:
     return True
 
 
-def start_accelerator() -> None:
-    """Start JAX's backend in a thread while the main thread imports the rest: creating a GPU
-    client lets go of the GIL, so the two overlap (on an H200's host 7.7 s in sequence, 4.3 s side
-    by side: bench/launch_overhead.py). Must follow avoid_cpu_deadlock, which needs the backend
-    not yet started. A failure here is left to the main thread's first JAX call to report."""
-    import threading
-
-    import jax
-
-    def start():
-        try:
-            jax.devices()
-        except Exception:  # noqa: BLE001 - reported again, with context, where the run uses JAX
-            pass
-
-    threading.Thread(target=start, name="start-accelerator", daemon=True).start()
-
-
 def _batch_of(args) -> int:
     """Envs x seeds this invocation will simulate at once (from the saved run on --resume)."""
     num_envs, seeds = args.num_envs, args.seeds
@@ -218,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
     use_compile_cache(args.compile_cache)
     batch = _batch_of(args)
     pinned = avoid_cpu_deadlock(batch)
-    start_accelerator()
+
     from retd3_jax import runner
 
     try:

@@ -590,7 +590,9 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
         raise
     if resume:  # only now: a resume refused above leaves the run directory as it was
         (run_dir / CONFIG_FILE).write_text(json.dumps(cfg, indent=2) + "\n")
-    pool = concurrent.futures.ThreadPoolExecutor(3)
+    # Two workers, in this order: init and the metrics log are what training waits for; the
+    # evaluation is first needed after a chunk or more, so it takes the worker the log frees.
+    pool = concurrent.futures.ThreadPoolExecutor(2)
     options, side_options = (FAST_COMPILE_OPTIONS, FAST_COMPILE_SIDE_OPTIONS) if fast_compile else (None, None)
 
     def compile_and_run_init():
@@ -609,10 +611,10 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
         lowered_chunk = train_chunk.lower(shapes)
         mark("chunk lowered")
         initialised = None if sharded else pool.submit(compile_and_run_init)
-        evaluate = pool.submit(compile_evaluate)
-        # Opening the log imports TensorBoard's writer: 3.4 s on the H200's host, on the critical
+        # Opening the log imports TensorBoard's writer: 3-4 s on the H200's host, on the critical
         # path when it followed the compilation (docs/benchmarks.md, "The launch, step by step").
         opened_log = pool.submit(MetricsLog, run_dir, start_step if resume else None)
+        evaluate = pool.submit(compile_evaluate)
         train_chunk = lowered_chunk.compile(options)
         mark("chunk compiled")
     pool.shutdown(wait=False)
