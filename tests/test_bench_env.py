@@ -277,3 +277,41 @@ def test_profile_phase_of_a_kernel_comes_from_its_hlo_name_stack():
     assert phase_of({"name": "memcpy32_post", "args": {}}, names) == "other"
     # overlapping kernels count once: [0, 10] U [5, 12] U [20, 21]
     assert busy_time([{"ts": 0, "dur": 10}, {"ts": 5, "dur": 7}, {"ts": 20, "dur": 1}]) == 13
+
+
+def test_launch_overhead_times_both_orders_in_fresh_processes(tmp_path):
+    from bench import launch_overhead
+
+    out = tmp_path / "launch.json"
+    result = launch_overhead.main(["--repeats", "1", "--json", str(out)])
+    assert json.loads(out.read_text()) == result
+    seq, ovl = result["sequential"]["median_s"], result["overlapped"]["median_s"]
+    assert all(_positive(seq[k]) for k in ("import_jax", "import_rest", "total")) and seq["backend"] >= 0
+    # each total is its parts, timed in one child
+    assert seq["total"] == pytest.approx(seq["import_jax"] + seq["backend"] + seq["import_rest"], abs=0.05)
+    assert ovl["total"] == pytest.approx(ovl["import_jax"] + ovl["import_rest"] + ovl["backend_wait"], abs=0.05)
+    assert result["sequential"]["runs"][0]["platform"] == "cpu"
+    with pytest.raises(SystemExit):
+        launch_overhead.main(["--repeats", "0"])
+
+
+def test_gpu_session_script_runs_picked_stages_and_packs_their_results(tmp_path):
+    import subprocess
+    import sys
+    import tarfile
+
+    root = BENCH.parent.parent
+    env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "JAX_PLATFORMS": "cpu", "SKIP_INSTALL": "1",
+           "PYTHON": sys.executable, "PYTHONPATH": str(root), "OUT": str(tmp_path / "out")}
+    proc = subprocess.run(["bash", "bench/gpu_session.sh"], cwd=root, capture_output=True, text=True, check=False,
+                          env=dict(env, ONLY="warm no_such_stage"), timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    summary = (tmp_path / "out" / "summary.txt").read_text()
+    assert "warm: rc 0, process" in summary and "no_such_stage" not in summary
+    with tarfile.open(tmp_path / "out" / "r.tgz") as tar:
+        names = {Path(n).name for n in tar.getnames()}
+    assert "warm.log" in names and "cold_fast.log" not in names
+    # past MAXS a picked stage is skipped, and says so
+    proc = subprocess.run(["bash", "bench/gpu_session.sh"], cwd=root, capture_output=True, text=True, check=False,
+                          env=dict(env, ONLY="warm", MAXS="-1", OUT=str(tmp_path / "late")), timeout=300)
+    assert proc.returncode == 0 and "warm: skipped" in (tmp_path / "late" / "summary.txt").read_text()
