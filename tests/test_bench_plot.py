@@ -97,3 +97,34 @@ def test_points_at_one_size_are_drawn_as_bars_and_several_sizes_as_lines(tmp_pat
     assert "(bars)" in capsys.readouterr().out and out.read_bytes()[:4] == b"\x89PNG"
     plot_throughput.main(["--out", str(tmp_path / "lines.png"), str(TRAIN_JSON)])
     assert "(lines)" in capsys.readouterr().out
+
+
+def test_launch_plot_cuts_each_run_at_its_timeline_or_its_phases(tmp_path, capsys):
+    from bench import plot_launch
+
+    with_timeline = json.loads((DATA / "h200_2026-12-21" / "host_b" / "ab_new2.summary.json").read_text())
+    phases_only = json.loads((DATA / "h100_2026-12-21" / "cold_fast.summary.json").read_text())
+    assert "timeline_s" not in phases_only
+    for summary in (with_timeline, phases_only):
+        segs = plot_launch.segments_of(summary)
+        # contiguous, in order, from the process's start to the end of the summary's wall clock
+        assert segs[0][1] == 0.0
+        assert all(a[2] == pytest.approx(b[1]) for a, b in zip(segs, segs[1:]))
+        assert all(end >= start for _, start, end, _ in segs)
+        end = (summary.get("startup_s") or 0.0) + summary["wall_clock_s"]
+        if "timeline_s" in summary:
+            assert segs[-1][2] == pytest.approx(end, abs=0.01)
+        else:  # the phases leave small untimed gaps
+            assert 0.95 * end <= segs[-1][2] <= end
+    labels = [s[0] for s in plot_launch.segments_of(with_timeline)]
+    assert labels[0] == "before the run" and "compile the chunk" in labels
+    out = tmp_path / "launch.png"
+    plot_launch.main([f"new={DATA / 'h200_2026-12-21' / 'host_b' / 'ab_new2.summary.json'}",
+                      f"h100={DATA / 'h100_2026-12-21' / 'cold_fast.summary.json'}", "--out", str(out)])
+    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    not_a_summary = tmp_path / "x.json"
+    not_a_summary.write_text("{}")
+    for bad in (["no-label.json"], [f"x={not_a_summary}"], [f"x={tmp_path / 'missing.json'}"]):
+        with pytest.raises(SystemExit):
+            plot_launch.main(bad + ["--out", str(out)])
+    assert "not a train.py summary.json" in capsys.readouterr().err
