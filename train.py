@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import time
 
-STARTED = time.time()  # before the imports: the summary reports what they and the accelerator's start cost
+STARTED = time.time()  # before the imports: as a script, the summary reports what came before the run
 
 import argparse
 import json
@@ -194,7 +194,9 @@ def _batch_of(args) -> int:
     return (num_envs or (1 if args.preset == "paper" else 512)) * len(seeds or [0])
 
 
-def main(argv: list[str] | None = None) -> int:
+def main(argv: list[str] | None = None, started: float | None = None) -> int:
+    """The command line; `started` (time.time() at process start) adds the time before the run to
+    the summary, so only the script passes it: called as a function, the process began elsewhere."""
     args = parser().parse_args(argv)
     overrides = {k: v for k, v in vars(args).items() if k not in ("logdir", "run_name", "resume", "compile_cache", "fast_compile")}
     use_compile_cache(args.compile_cache)
@@ -220,7 +222,7 @@ def main(argv: list[str] | None = None) -> int:
     print(f"run directory: {run_dir}")
     try:
         summary = runner.run(cfg, run_dir, resume=args.resume is not None, fast_compile=args.fast_compile,
-                             started=STARTED)
+                             started=started)
     except runner.RunError as e:
         print(f"train.py: error: {e}", file=sys.stderr)
         return 2
@@ -228,4 +230,4 @@ def main(argv: list[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    sys.exit(main(started=STARTED))

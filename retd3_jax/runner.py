@@ -536,13 +536,13 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
 
     Wall-clock figures count from this call, so they include building the env and compiling;
     `started` (time.time() at process start, as train.py passes it) adds what came before, the
-    imports and the accelerator's start, as the summary's "startup_s".
+    imports and flag parsing, as the summary's "startup_s".
     `fast_compile` compiles the chunk with FAST_COMPILE_OPTIONS and init and the evaluation with
     FAST_COMPILE_SIDE_OPTIONS (for short runs; the maths is the same).
     """
     launch = time.time()
     # When each step of a launch finished, in seconds from `launch` (summary.json "timeline_s"):
-    # the phases above overlap in threads, and only their order shows what waited for what.
+    # compiling and init overlap in threads, so only the order of events shows what waited for what.
     timeline: dict[str, float] = {}
 
     def mark(event: str) -> None:
@@ -793,7 +793,7 @@ def format_summary(s: dict[str, Any]) -> str:
         f"COM band <= {WALKING_GAIT['eval_com_band']} m)",
         *(["wall clock (process)   " + ", ".join(f"{k} {v:.1f} s" for k, v in s["seconds"].items())]
           if "seconds" in s else []),
-        *([f"before the run         {s['startup_s']:.1f} s (imports, accelerator start); "
+        *([f"before the run         {s['startup_s']:.1f} s (imports, flags); "
            f"{s['startup_s'] + s['wall_clock_s']:.1f} s in all"] if s.get("startup_s") is not None else []),
         f"run directory          {s['run_dir']}  (policy.npz, reward_curve.png, metrics.csv)",
     ])

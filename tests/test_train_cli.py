@@ -97,7 +97,8 @@ def test_presets_resolve_to_documented_sizes():
 def finished_run(tmp_path_factory):
     logdir = tmp_path_factory.mktemp("runs")
     rc = train.main(SMALL + ["--total-steps", "1024", "--eval-every", "512", "--checkpoint-every", "512",
-                             "--seeds", "0", "1", "--snapshots", "--logdir", str(logdir), "--run-name", "r"])
+                             "--seeds", "0", "1", "--snapshots", "--logdir", str(logdir), "--run-name", "r"],
+                    started=time.time() - 1.0)  # as if the process had spent a second importing
     assert rc == 0
     return logdir / "r"
 
@@ -138,7 +139,7 @@ def test_a_run_writes_every_artefact(finished_run):
     assert t["training starts"] <= t["first chunk done"] <= t["training done"] <= summary["wall_clock_s"], t
     assert t["chunk lowered"] <= t["init compiled"] <= t["init ran"] <= t["training starts"], t
     assert t["chunk lowered"] <= t["evaluation compiled"] <= t["training done"], t
-    assert summary["startup_s"] >= 0  # train.main passes the process's start: the imports came before
+    assert summary["startup_s"] >= 1.0  # counted from the process start it was given
     assert (run / "reward_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     traces = np.load(run / "final_eval.npz")
     assert traces["metric_com_height"].shape[:2] == (2, 1)
@@ -336,6 +337,7 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path):
     assert rc == 0
     summary = json.loads((run / "summary.json").read_text())
     assert last < summary["env_steps"] <= target + 128
+    assert summary["startup_s"] is None  # called as a function: no process start to count from
     with (run / "metrics.csv").open() as f:
         env_steps = [int(r["env_steps"]) for r in csv.DictReader(f)]
     seed0 = env_steps[::2]  # rows alternate seed 0, seed 1
