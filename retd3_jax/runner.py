@@ -620,7 +620,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
     pool.shutdown(wait=False)
     print(f"compiled the training chunk in {seconds['compile']:.1f} s{' (--fast-compile)' if fast_compile else ''} "
           "(init and the evaluation compile on meanwhile)")
-    with _timed(seconds, "init"):  # waiting for init's thread (sharded: init already ran); a resume's load is counted here too
+    with _timed(seconds, "init"):  # waiting for init and the metrics log (sharded: init already ran); a resume's load is counted here too
         ts = shapes if sharded else initialised.result()
         if resume:
             ts = checkpoints.apply(ts, stored)
