@@ -229,5 +229,21 @@ def main(argv: list[str] | None = None, started: float | None = None) -> int:
     return 0 if not summary.get("stopped") else 130
 
 
+def exit_without_teardown(code: int) -> None:
+    """End the process with `code` once `main` has returned, skipping the interpreter's teardown.
+
+    By then every file of the run is written and closed (checkpoints, metrics, TensorBoard, policy,
+    summary). What is left is freeing the XLA client and its compiled programs in C++ destructors:
+    1.9 s on this project's 2-core CPU and 2.0-2.2 s on an H100 after a 1M-step run (docs/benchmarks.md,
+    "The launch, step by step"), a tenth of the 30 s goal, for memory the OS frees at exit anyway."""
+    import logging
+    import os
+
+    sys.stdout.flush()
+    sys.stderr.flush()
+    logging.shutdown()
+    os._exit(code)
+
+
 if __name__ == "__main__":
-    sys.exit(main(started=STARTED))
+    exit_without_teardown(main(started=STARTED))

@@ -6,16 +6,32 @@
 #
 #   ONLY="warm cold_fast cold" MAXS=540 bash bench/gpu_session.sh
 #
+# On a warm machine /tmp/runs and the /tmp/cc_* caches survive the previous call: set TAG to a new
+# suffix for the run names and caches, or a second call finds its runs already there.
+#
 # Stages (ONLY picks them, in this order; MAXS stops starting new ones after that many seconds):
 #   launch         bench.launch_overhead: imports and the accelerator's start, before train.py's run
 #   warm           imports and the first CUDA context, so that the cold stages time compilation
 #                  rather than a cold disk
 #   cold_fast      issue 3's goal: train.py, 1M RE-TD3 steps at 4096 envs, empty compile cache,
 #                  --fast-compile; the whole process timed from the shell
+#   cold_fast_r2, cold_fast_r3   cold_fast twice more, each on an empty cache of its own (the spread)
 #   cold           the same without --fast-compile
 #   warm_cache     cold_fast again on the cache cold_fast filled
 #   cold_fast_at0  cold_fast with XLA_FLAGS=--xla_gpu_autotune_level=0
 #   cold_fast_par  cold_fast with XLA_FLAGS=--xla_gpu_force_compilation_parallelism=16
+#   cold_fast_o1   cold_fast with XLA_FLAGS=--xla_backend_optimization_level=1 (LLVM's codegen level)
+#   cold_fast_o0   the same at level 0
+#   cold_fast_noasm  cold_fast with XLA_FLAGS=--xla_gpu_disable_gpuasm_optimizations=true (ptxas -O0)
+#   cold_fast_o0_noasm  both
+#   xla_prof       bench.compile_time with XLA's pass and compiler timers logged (--fast-compile's
+#                  option as XLA_FLAGS), summed for the chunk by bench.xla_pass_times
+#   brax_sac       bench.brax_peer --algo sac at issue 6's matched settings, 5M steps
+#   ours_retd3, ours_td3, ours_sac   bench/train_throughput.py at the same settings, 2M steps
+#   ct_default     bench.compile_time (compile and run times of init, the chunk, the evaluation)
+#   ct_cmdbuf_while  the same with XLA's command buffers (CUDA graphs) extended to while loops and
+#                  conditionals, which XLA otherwise runs from the host, one iteration at a time
+#   ct_cmdbuf_off  the same with command buffers off
 #   uc             bench.update_cost: ours (with the draw-in-loop variants) beside Brax SAC's update
 #   env_prof       bench.env_throughput at 4096 envs with its variants and profile
 #   brax_ppo       bench.brax_peer --algo ppo, 10M steps at 4096 envs
@@ -38,6 +54,7 @@ fi
 
 NUM_ENVS=${NUM_ENVS:-4096}   # smaller only to try the script on a CPU
 STEPS=${STEPS:-1000000}
+TAG=${TAG:-}
 TRAIN_1M=("$PY" train.py --num-envs "$NUM_ENVS" --total-steps "$STEPS" --eval-every "$STEPS" --eval-episodes 2
           --checkpoint-every 1000000000 --no-progress --logdir /tmp/runs)
 
@@ -52,19 +69,48 @@ stage() {  # stage NAME COMMAND...: run if picked and time is left; log, time an
   rc=$?
   t1=$(date +%s.%N)
   awk -v n="$name" -v rc="$rc" -v a="$t0" -v b="$t1" 'BEGIN { printf "%s: rc %d, process %.1f s\n", n, rc, b - a }' | tee -a "$SUMMARY"
-  grep -E "compiled the training chunk|wall clock|before the run|final eval|sequential|overlapped|x Brax|env steps/s" "$R/$name.log" | tail -8 >>"$SUMMARY"
-  if [[ -f "/tmp/runs/$name/summary.json" ]]; then cp "/tmp/runs/$name/summary.json" "$R/$name.summary.json"; fi
+  grep -E "compiled the training chunk|wall clock|before the run|final eval|sequential|overlapped|x Brax|env steps/s|second run" "$R/$name.log" | tail -8 >>"$SUMMARY"
+  if [[ -f "/tmp/runs/$name$TAG/summary.json" ]]; then cp "/tmp/runs/$name$TAG/summary.json" "$R/$name.summary.json"; fi
   tar czf "$OUT/r.tgz.part" -C "$R" . && mv "$OUT/r.tgz.part" "$OUT/r.tgz"
 }
 
 nvidia-smi -L >>"$SUMMARY" 2>&1
 stage launch "$PY" -m bench.launch_overhead --repeats 2 --json "$R/launch_overhead.json"
 stage warm "$PY" -c "import jax, mujoco, mujoco.mjx, brax, flax, optax, orbax.checkpoint; import retd3_jax.runner; print(jax.devices(), jax.numpy.ones(3).sum())"
-stage cold_fast "${TRAIN_1M[@]}" --fast-compile --compile-cache /tmp/cc_fast --run-name cold_fast
-stage cold "${TRAIN_1M[@]}" --compile-cache /tmp/cc_default --run-name cold
-stage warm_cache "${TRAIN_1M[@]}" --fast-compile --compile-cache /tmp/cc_fast --run-name warm_cache
-stage cold_fast_at0 env XLA_FLAGS=--xla_gpu_autotune_level=0 "${TRAIN_1M[@]}" --fast-compile --compile-cache /tmp/cc_at0 --run-name cold_fast_at0
-stage cold_fast_par env XLA_FLAGS=--xla_gpu_force_compilation_parallelism=16 "${TRAIN_1M[@]}" --fast-compile --compile-cache /tmp/cc_par --run-name cold_fast_par
+stage cold_fast "${TRAIN_1M[@]}" --fast-compile --compile-cache /tmp/cc_fast$TAG --run-name cold_fast$TAG
+for r in 2 3; do
+  stage "cold_fast_r$r" "${TRAIN_1M[@]}" --fast-compile --compile-cache "/tmp/cc_fast_r$r$TAG" --run-name "cold_fast_r$r$TAG"
+done
+stage cold "${TRAIN_1M[@]}" --compile-cache /tmp/cc_default$TAG --run-name cold$TAG
+stage warm_cache "${TRAIN_1M[@]}" --fast-compile --compile-cache /tmp/cc_fast$TAG --run-name warm_cache$TAG
+stage cold_fast_at0 env XLA_FLAGS=--xla_gpu_autotune_level=0 "${TRAIN_1M[@]}" --fast-compile --compile-cache /tmp/cc_at0$TAG --run-name cold_fast_at0$TAG
+stage cold_fast_par env XLA_FLAGS=--xla_gpu_force_compilation_parallelism=16 "${TRAIN_1M[@]}" --fast-compile --compile-cache /tmp/cc_par$TAG --run-name cold_fast_par$TAG
+for variant in "o1 --xla_backend_optimization_level=1" "o0 --xla_backend_optimization_level=0" \
+               "noasm --xla_gpu_disable_gpuasm_optimizations=true" \
+               "o0_noasm --xla_backend_optimization_level=0 --xla_gpu_disable_gpuasm_optimizations=true"; do
+  suffix=${variant%% *}
+  stage "cold_fast_$suffix" env XLA_FLAGS="${variant#* }" "${TRAIN_1M[@]}" --fast-compile \
+    --compile-cache "/tmp/cc_$suffix$TAG" --run-name "cold_fast_$suffix$TAG"
+done
+stage xla_prof env TF_CPP_MIN_LOG_LEVEL=0 XLA_FLAGS=--xla_gpu_enable_triton_gemm=false \
+  TF_CPP_VMODULE=hlo_pass_pipeline=1,gpu_compiler=1,nvptx_compiler=1,compile_module_to_llvm_ir=1,gemm_fusion_autotuner=1 \
+  "$PY" -m bench.compile_time --num-envs "$NUM_ENVS" --seeds 0 --json "$R/compile_time.json"
+if [[ -s "$R/xla_prof.log" ]]; then
+  "$PY" -m bench.xla_pass_times "$R/xla_prof.log" --module jit_multi_chunk --top 30 --json "$R/xla_passes.json" \
+    >"$R/xla_passes.txt" 2>&1 && head -45 "$R/xla_passes.txt" >>"$SUMMARY"
+  gzip -f "$R/xla_prof.log"
+fi
+CT=("$PY" -m bench.compile_time --num-envs "$NUM_ENVS" --seeds 0)
+stage ct_default "${CT[@]}" --json "$R/ct_default.json"
+stage ct_cmdbuf_while env XLA_FLAGS=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL \
+  "${CT[@]}" --json "$R/ct_cmdbuf_while.json"
+stage ct_cmdbuf_off env XLA_FLAGS=--xla_gpu_enable_command_buffer= "${CT[@]}" --json "$R/ct_cmdbuf_off.json"
+stage brax_sac "$PY" -m bench.brax_peer --algo sac --num-envs 4096 --batch-size 4096 --updates-per-step 16 \
+  --total-steps 5e6 --num-evals 10 --json "$R/brax_sac.json"
+for algo in retd3 td3 sac; do
+  stage "ours_$algo" "$PY" bench/train_throughput.py --algo "$algo" --num-envs 4096 --total-steps 2000000 \
+    --eval-every 1000000 --json "$R/ours_$algo.json"
+done
 stage uc "$PY" -m bench.update_cost --batch-size 4096 --updates 16 --repeats 5 \
   --learners retd3 retd3_draw_in_loop sac sac_draw_in_loop td3 brax_sac --json "$R/update_cost.json"
 stage env_prof "$PY" -m bench.env_throughput --num-envs 4096 --steps 100 --repeats 3 --variant-envs 4096 \

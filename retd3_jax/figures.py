@@ -282,7 +282,9 @@ def table_markdown(rows: Sequence[dict[str, Any]], mode: str) -> str:
 # ------------------------------------------------------------------------------------------------
 
 
-def _plt():
+def pyplot():
+    """matplotlib.pyplot on the Agg backend (files only, no display), imported on first use: the
+    import costs about half a second, which `runner.run` spends while XLA compiles."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -298,7 +300,7 @@ def _band(ax, x, m, s, label, marker=None):
 
 
 def reward_figures(runs: Sequence[Run], out: Path, data: dict[str, Any]) -> list[Path]:
-    plt = _plt()
+    plt = pyplot()
     data["reward_vs_steps"] = {r.label: mean_std_curve(r, "eval_return") for r in runs}
     data["train_return_vs_steps"] = {r.label: mean_std_curve(r, "episode_return") for r in runs}
     data["reward_vs_time"] = {r.label: mean_std_curve(r, "eval_return", x="wall_time") for r in runs}
@@ -347,7 +349,7 @@ def episode_trace(run: Run, metric: str, seed_index: int = 0, episode: int = 0) 
 
 
 def trace_figures(runs: Sequence[Run], out: Path, data: dict[str, Any]) -> list[Path]:
-    plt = _plt()
+    plt = pyplot()
     paths = []
     for metric, fname, ylabel, title in (
         ("com_height", "com_height.png", "centre-of-mass height (m)", "centre-of-mass height over an evaluation episode"),
@@ -371,7 +373,7 @@ def trace_figures(runs: Sequence[Run], out: Path, data: dict[str, Any]) -> list[
 
 def bar_figures(rows: Sequence[dict[str, Any]], out: Path, data: dict[str, Any], mode: str) -> list[Path]:
     """COM band (and for the ablation the final reward) per run: mean ± std over seeds, paper beside."""
-    plt = _plt()
+    plt = pyplot()
     labels = [r["label"] for r in rows]
     paths = []
     data["com_band"] = {r["label"]: {k: r["com_band_m"][k] for k in ("mean", "std", "per_seed")} for r in rows}
@@ -542,7 +544,7 @@ def evaluation_series(sources: Sequence[str | Path], default_episode_length: int
 
 def curves_figure(series: dict[str, dict[str, Any]], out: Path) -> Path:
     """Evaluation return (mean ± std over seeds) and the share of seeds walking, against env steps."""
-    plt = _plt()
+    plt = pyplot()
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), dpi=100, sharex=True,
                                       gridspec_kw={"height_ratios": [3, 1.2]})
     for label, c in series.items():

@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from retd3_jax import envs, policy_file
+from retd3_jax import envs, figures, policy_file
 from retd3_jax.agents.off_policy import ALGORITHMS, AgentConfig
 from retd3_jax.training import TrainConfig, make_multi_seed, make_multi_seed_evaluate
 from retd3_jax.agents.ppo import PPOConfig
@@ -488,11 +488,7 @@ def _train_row(metrics: dict[str, np.ndarray], s: int) -> dict[str, float]:
 
 
 def reward_curve_png(rows: list[dict[str, Any]], path: Path, title: str) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = figures.pyplot()
     fig, ax = plt.subplots(figsize=(7, 4), dpi=100)
     for key, label in (("eval_return", "evaluation return"), ("episode_return", "training episodes")):
         pts: dict[float, list[float]] = {}
@@ -591,7 +587,8 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
     if resume:  # only now: a resume refused above leaves the run directory as it was
         (run_dir / CONFIG_FILE).write_text(json.dumps(cfg, indent=2) + "\n")
     # Two workers, in this order: init and the metrics log are what training waits for; the
-    # evaluation is first needed after a chunk or more, so it takes the worker the log frees.
+    # evaluation is first needed after a chunk or more, so it takes the worker the log frees, and
+    # matplotlib's import, needed last, the next one free.
     pool = concurrent.futures.ThreadPoolExecutor(2)
     options, side_options = (FAST_COMPILE_OPTIONS, FAST_COMPILE_SIDE_OPTIONS) if fast_compile else (None, None)
 
@@ -615,6 +612,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
         # path when it followed the compilation (docs/benchmarks.md, "The launch, step by step").
         opened_log = pool.submit(MetricsLog, run_dir, start_step if resume else None)
         evaluate = pool.submit(compile_evaluate)
+        pool.submit(figures.pyplot)  # for the reward curve at the end, imported while XLA compiles
         train_chunk = lowered_chunk.compile(options)
         mark("chunk compiled")
     pool.shutdown(wait=False)

@@ -388,6 +388,27 @@ def test_bad_checkpoints_are_clear_errors(finished_run, tmp_path, capsys, monkey
     assert "no config.json" in capsys.readouterr().err
 
 
+def test_train_py_as_a_script_leaves_every_file_complete(tmp_path):
+    # As a script train.py ends with os._exit (no interpreter teardown): nothing may be lost by it.
+    cmd = [sys.executable, str(ROOT / "train.py"), *SMALL, "--total-steps", "1024", "--eval-every", "512",
+           "--checkpoint-every", "512", "--seeds", "0", "1", "--logdir", str(tmp_path), "--run-name", "s"]
+    proc = subprocess.run(cmd, cwd=ROOT, capture_output=True, text=True, timeout=900, env=os.environ.copy())
+    assert proc.returncode == 0, proc.stderr[-2000:]
+    run = tmp_path / "s"
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["env_steps"] >= 1024 and summary["startup_s"] > 0
+    assert proc.stdout.rstrip().splitlines()[-1].startswith("run directory")  # stdout flushed to its end
+    with (run / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert len(rows) == 2 * summary["env_steps"] // 128  # a row per report (16 steps x 8 envs) and seed
+    # TensorBoard's event file holds the last report's scalars, the evaluation's among them.
+    events = b"".join(p.read_bytes() for p in (run / "tb").iterdir() if p.name.startswith("events"))
+    assert b"eval_return" in events and b"critic_loss" in events
+    assert _checkpoint_steps(run)[-1] == summary["env_steps"]
+    assert policy_file.load(run / policy_file.POLICY_FILENAME) is not None
+    assert (run / "reward_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
 def test_sigterm_stops_after_the_chunk_with_a_checkpoint(tmp_path):
     run = tmp_path / "t"
     cmd = [sys.executable, str(ROOT / "train.py"), *SMALL, "--total-steps", "100000", "--eval-every", "100000",
