@@ -32,6 +32,8 @@
 #   ct_cmdbuf_while  the same with XLA's command buffers (CUDA graphs) extended to while loops and
 #                  conditionals, which XLA otherwise runs from the host, one iteration at a time
 #   ct_cmdbuf_off  the same with command buffers off
+#   ours_prof      bench.profile_chunk: one RE-TD3 chunk under jax.profiler, kernels per phase
+#   brax_prof      bench.brax_peer --algo sac with one training epoch under jax.profiler, the same summary
 #   uc             bench.update_cost: ours (with the draw-in-loop variants) beside Brax SAC's update
 #   env_prof       bench.env_throughput at 4096 envs with its variants and profile
 #   brax_ppo       bench.brax_peer --algo ppo, 10M steps at 4096 envs
@@ -111,6 +113,9 @@ for algo in retd3 td3 sac; do
   stage "ours_$algo" "$PY" bench/train_throughput.py --algo "$algo" --num-envs 4096 --total-steps 2000000 \
     --eval-every 1000000 --json "$R/ours_$algo.json"
 done
+stage ours_prof "$PY" -m bench.profile_chunk --algo retd3 --num-envs 4096 --json "$R/ours_prof.json"
+stage brax_prof "$PY" -m bench.brax_peer --algo sac --num-envs 4096 --batch-size 4096 --updates-per-step 16 \
+  --total-steps 3e6 --num-evals 6 --profile-report 4 --profile-json "$R/brax_prof.json" --json "$R/brax_prof_run.json"
 stage uc "$PY" -m bench.update_cost --batch-size 4096 --updates 16 --repeats 5 \
   --learners retd3 retd3_draw_in_loop sac sac_draw_in_loop td3 brax_sac --json "$R/update_cost.json"
 stage env_prof "$PY" -m bench.env_throughput --num-envs 4096 --steps 100 --repeats 3 --variant-envs 4096 \

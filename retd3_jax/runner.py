@@ -586,9 +586,11 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
         raise
     if resume:  # only now: a resume refused above leaves the run directory as it was
         (run_dir / CONFIG_FILE).write_text(json.dumps(cfg, indent=2) + "\n")
-    # Two workers, in this order: init and the metrics log are what training waits for; the
-    # evaluation is first needed after a chunk or more, so it takes the worker the log frees, and
-    # matplotlib's import, needed last, the next one free.
+    # Two workers: init and the metrics log are what training waits for, so they start first. The
+    # evaluation is first needed after a chunk or more; it is traced only once the log is open, as
+    # both hold the GIL: with a warm cache, tracing it beside the log's import delayed training by
+    # 4.3 s (H100, docs/benchmarks.md, "The 30 s launch on four H100s"). matplotlib's import,
+    # needed last, takes the next free worker.
     pool = concurrent.futures.ThreadPoolExecutor(2)
     options, side_options = (FAST_COMPILE_OPTIONS, FAST_COMPILE_SIDE_OPTIONS) if fast_compile else (None, None)
 
@@ -599,8 +601,16 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
         mark("init ran")
         return out
 
+    def open_log():
+        opened = MetricsLog(run_dir, start_step if resume else None)
+        mark("metrics log opened")
+        return opened
+
     def compile_evaluate(evaluate=evaluate):
-        compiled = evaluate.lower(shapes.agent.actor_params, eval_keys).compile(side_options)
+        opened_log.result()
+        lowered = evaluate.lower(shapes.agent.actor_params, eval_keys)
+        mark("evaluation lowered")
+        compiled = lowered.compile(side_options)
         mark("evaluation compiled")
         return compiled
 
@@ -610,7 +620,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
         initialised = None if sharded else pool.submit(compile_and_run_init)
         # Opening the log imports TensorBoard's writer: 3-4 s on the H200's host, on the critical
         # path when it followed the compilation (docs/benchmarks.md, "The launch, step by step").
-        opened_log = pool.submit(MetricsLog, run_dir, start_step if resume else None)
+        opened_log = pool.submit(open_log)
         evaluate = pool.submit(compile_evaluate)
         pool.submit(figures.pyplot)  # for the reward curve at the end, imported while XLA compiles
         train_chunk = lowered_chunk.compile(options)

@@ -139,6 +139,9 @@ def test_a_run_writes_every_artefact(finished_run):
     assert t["training starts"] <= t["first chunk done"] <= t["training done"] <= summary["wall_clock_s"], t
     assert t["chunk lowered"] <= t["init compiled"] <= t["init ran"] <= t["training starts"], t
     assert t["chunk lowered"] <= t["evaluation compiled"] <= t["training done"], t
+    # the evaluation is traced only once the log is open: both hold the GIL, and training waits for the log
+    assert t["chunk lowered"] <= t["metrics log opened"] <= t["evaluation lowered"] <= t["evaluation compiled"], t
+    assert t["metrics log opened"] <= t["training starts"], t
     assert summary["startup_s"] >= 1.0  # counted from the process start it was given
     assert (run / "reward_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
     traces = np.load(run / "final_eval.npz")
