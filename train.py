@@ -234,8 +234,9 @@ def exit_without_teardown(code: int) -> None:
 
     By then every file of the run is written and closed (checkpoints, metrics, TensorBoard, policy,
     summary). What is left is freeing the XLA client and its compiled programs in C++ destructors:
-    1.9 s on this project's 2-core CPU and 2.0-2.2 s on an H100 after a 1M-step run (docs/benchmarks.md,
-    "The launch, step by step"), a tenth of the 30 s goal, for memory the OS frees at exit anyway."""
+    1.9 s on this project's 2-core CPU and 1.6-2.2 s on H100s after a 1M-step run (docs/benchmarks.md,
+    "The 30 s launch on four H100s"), for memory the OS takes back at exit anyway. An exception
+    from `main` still ends the process the usual way."""
     import logging
     import os
 
