@@ -37,6 +37,8 @@ def measure(overrides: dict, lower_only: bool = False) -> dict:
         lowered[name] = fn.lower(*args)
         result[f"{name}_lower_s"] = time.perf_counter() - t
     result["lower_total_s"] = sum(v for k, v in result.items() if k.endswith("_lower_s"))
+    for name, low in lowered.items():  # the program's size, which XLA's compile time follows
+        result[f"{name}_stablehlo_lines"] = low.as_text().count("\n")
     about = dict(algo=cfg["algo"], num_envs=cfg["num_envs"], seeds=len(cfg["seeds"]), eval_episodes=cfg["eval_episodes"],
                  device=jax.devices()[0].device_kind, jax=jax.__version__, lower_only=lower_only)
     if lower_only:
@@ -61,6 +63,32 @@ def measure(overrides: dict, lower_only: bool = False) -> dict:
     return dict(result, **about)
 
 
+def physics_sizes(cfg: dict) -> dict:
+    """StableHLO lines of the env step as training wraps it and of the bare `mjx.step` it calls
+    (five substeps in a `lax.scan`, as the env runs them), both batched over cfg's num_envs: how
+    much of the chunk's program is physics."""
+    import jax.numpy as jnp
+    import mujoco
+    from mujoco import mjx
+
+    from retd3_jax import robot
+
+    env = envs.make("LaikagoWalk", **cfg["env"])
+    wrapped = envs.wrap_for_training(env, env.config.episode_length, cfg["start_states"])
+    n = cfg["num_envs"]
+    state = jax.eval_shape(wrapped.reset, jax.random.split(jax.random.PRNGKey(0), n))
+    action = jax.ShapeDtypeStruct((n, env.action_size), jnp.float32)
+    env_lines = jax.jit(wrapped.step).lower(state, action).as_text().count("\n")
+    model = mjx.put_model(mujoco.MjModel.from_xml_path(str(robot.SCENE_XML)), impl="jax")
+    data = jax.eval_shape(jax.vmap(lambda _: mjx.make_data(model)), jnp.arange(n))
+
+    def substeps(d):
+        return jax.lax.scan(lambda c, _: (mjx.step(model, c), None), d, None, length=env.config.n_substeps)[0]
+
+    mjx_lines = jax.jit(jax.vmap(substeps)).lower(data).as_text().count("\n")
+    return {"env_step_stablehlo_lines": env_lines, "mjx_substeps_stablehlo_lines": mjx_lines}
+
+
 def main(argv: list[str] | None = None) -> dict:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--algo", default="retd3")
@@ -71,17 +99,23 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--steps-per-chunk", type=int, default=None, help="default: the preset's; smaller for toy runs")
     p.add_argument("--lower-only", action="store_true",
                    help="time tracing + lowering only (no XLA compile, no runs): quick, and the part a warm cache cannot skip")
+    p.add_argument("--program-sizes", action="store_true",
+                   help="also the StableHLO size of the env step alone and of the bare mjx.step substeps")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     overrides = dict(algo=args.algo, num_envs=args.num_envs, seeds=args.seeds, eval_episodes=args.eval_episodes,
                      buffer_size=args.buffer_size, steps_per_chunk=args.steps_per_chunk)
     result = measure(overrides, args.lower_only)
+    if args.program_sizes:
+        result.update(physics_sizes(runner.resolve_config(dict(overrides, progress=False))))
     for name in ("init", "train_chunk", "evaluate"):
         line = f"{name:<12} lower {result[f'{name}_lower_s']:6.1f} s"
         if not args.lower_only:
             line += (f"   compile {result[f'{name}_compile_s']:6.1f} s   first run {result[f'{name}_first_run_s']:6.2f} s"
                      f"   second run {result[f'{name}_second_run_s']:6.2f} s")
         print(line)
+    sizes = {k.removesuffix("_stablehlo_lines"): v for k, v in result.items() if k.endswith("_stablehlo_lines")}
+    print("StableHLO lines: " + ", ".join(f"{k} {v:,}" for k, v in sizes.items()))
     compile_total = "" if args.lower_only else f"   compile {result['compile_total_s']:6.1f} s"
     print(f"{'total':<12} lower {result['lower_total_s']:6.1f} s{compile_total} "
           f"({result['device']}, {args.num_envs} envs, {len(args.seeds)} seed(s))")

@@ -186,8 +186,11 @@ def test_compile_time_toy_cpu(tmp_path):
     assert all(_positive(r[k]) for k in runs)
 
     lowered = compile_time.main(["--num-envs", "4", "--seeds", "0", "--eval-episodes", "1", "--buffer-size", "1024",
-                                 "--steps-per-chunk", "4", "--lower-only"])
+                                 "--steps-per-chunk", "4", "--lower-only", "--program-sizes"])
     assert lowered["lower_only"] and lowered["seeds"] == 1
+    # the chunk holds the env step, which holds MJX's substeps
+    sizes = [lowered[f"{k}_stablehlo_lines"] for k in ("train_chunk", "env_step", "mjx_substeps")]
+    assert sizes[0] > sizes[1] > sizes[2] > 1000, sizes
     assert all(_positive(lowered[f"{f}_lower_s"]) for f in ("init", "train_chunk", "evaluate"))
     assert not any(k.endswith(("_compile_s", "_run_s")) for k in lowered)
 
