@@ -85,9 +85,8 @@ for r in 2 3; do
 done
 stage cold "${TRAIN_1M[@]}" --compile-cache /tmp/cc_default$TAG --run-name cold$TAG
 stage warm_cache "${TRAIN_1M[@]}" --fast-compile --compile-cache /tmp/cc_fast$TAG --run-name warm_cache$TAG
-stage cold_fast_at0 env XLA_FLAGS=--xla_gpu_autotune_level=0 "${TRAIN_1M[@]}" --fast-compile --compile-cache /tmp/cc_at0$TAG --run-name cold_fast_at0$TAG
-stage cold_fast_par env XLA_FLAGS=--xla_gpu_force_compilation_parallelism=16 "${TRAIN_1M[@]}" --fast-compile --compile-cache /tmp/cc_par$TAG --run-name cold_fast_par$TAG
-for variant in "o1 --xla_backend_optimization_level=1" "o0 --xla_backend_optimization_level=0" \
+for variant in "at0 --xla_gpu_autotune_level=0" "par --xla_gpu_force_compilation_parallelism=16" \
+               "o1 --xla_backend_optimization_level=1" "o0 --xla_backend_optimization_level=0" \
                "noasm --xla_gpu_disable_gpuasm_optimizations=true" \
                "o0_noasm --xla_backend_optimization_level=0 --xla_gpu_disable_gpuasm_optimizations=true"; do
   suffix=${variant%% *}
@@ -107,15 +106,14 @@ stage ct_default "${CT[@]}" --json "$R/ct_default.json"
 stage ct_cmdbuf_while env XLA_FLAGS=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL \
   "${CT[@]}" --json "$R/ct_cmdbuf_while.json"
 stage ct_cmdbuf_off env XLA_FLAGS=--xla_gpu_enable_command_buffer= "${CT[@]}" --json "$R/ct_cmdbuf_off.json"
-stage brax_sac "$PY" -m bench.brax_peer --algo sac --num-envs 4096 --batch-size 4096 --updates-per-step 16 \
-  --total-steps 5e6 --num-evals 10 --json "$R/brax_sac.json"
+BRAX_SAC=("$PY" -m bench.brax_peer --algo sac --num-envs 4096 --batch-size 4096 --updates-per-step 16)  # issue 6's matched settings
+stage brax_sac "${BRAX_SAC[@]}" --total-steps 5e6 --num-evals 10 --json "$R/brax_sac.json"
 for algo in retd3 td3 sac; do
   stage "ours_$algo" "$PY" bench/train_throughput.py --algo "$algo" --num-envs 4096 --total-steps 2000000 \
     --eval-every 1000000 --json "$R/ours_$algo.json"
 done
 stage ours_prof "$PY" -m bench.profile_chunk --algo retd3 --num-envs 4096 --json "$R/ours_prof.json"
-stage brax_prof "$PY" -m bench.brax_peer --algo sac --num-envs 4096 --batch-size 4096 --updates-per-step 16 \
-  --total-steps 3e6 --num-evals 6 --profile-report 4 --profile-json "$R/brax_prof.json" --json "$R/brax_prof_run.json"
+stage brax_prof "${BRAX_SAC[@]}" --total-steps 3e6 --num-evals 6 --profile-report 4 --profile-json "$R/brax_prof.json" --json "$R/brax_prof_run.json"
 stage uc "$PY" -m bench.update_cost --batch-size 4096 --updates 16 --repeats 5 \
   --learners retd3 retd3_draw_in_loop sac sac_draw_in_loop td3 brax_sac --json "$R/update_cost.json"
 stage env_prof "$PY" -m bench.env_throughput --num-envs 4096 --steps 100 --repeats 3 --variant-envs 4096 \

@@ -18,6 +18,8 @@ import statistics
 import subprocess
 import sys
 
+from bench.common import write_json
+
 CHILD = r"""
 import json, sys, threading, time
 t0 = time.time()
@@ -61,9 +63,7 @@ def main(argv: list[str] | None = None) -> dict:
         median = {k: statistics.median(r[k] for r in runs) for k in runs[0] if k != "platform"}
         result[mode] = {"median_s": median, "runs": runs}
         print(f"{mode:>10} ({runs[0]['platform']}): " + ", ".join(f"{k} {v:.2f} s" for k, v in median.items()))
-    if args.json:
-        with open(args.json, "w") as f:
-            json.dump(result, f, indent=2)
+    write_json(args.json, result)
     return result
 
 

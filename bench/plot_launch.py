@@ -51,11 +51,9 @@ def segments_of(summary: dict) -> list[tuple[str, float, float, str]]:
 
 
 def plot(runs: list[tuple[str, dict]], out: Path, title: str, goal_s: float | None) -> None:
-    import matplotlib
+    from retd3_jax.figures import pyplot
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(10, 0.5 * len(runs) + 2.6), dpi=110)
     seen = set()
     for row, (label, summary) in enumerate(runs):
