@@ -19,6 +19,9 @@ from __future__ import annotations
 import argparse
 import functools
 import json
+import os
+import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -64,6 +67,9 @@ def run(args) -> dict:
     from retd3_jax import envs
 
     env = envs.make("LaikagoWalk", episode_length=args.episode_length)
+    eval_env = None
+    if args.profile_report:
+        env, eval_env = named_env_step(env), stand_in_eval_env(env)
     reports: list[tuple[float, int, float]] = []
     timings: list[dict] = []  # Brax's own per-epoch timings, where it reports them
 
@@ -80,7 +86,7 @@ def run(args) -> dict:
         # written at every report, so a run cut off by a timeout still leaves its rates
         write_json(args.json, summarize(args, reports, timings, start, shimmed, finished=False))
         if args.profile_report and report == args.profile_report - 1:
-            profile.update(profile_start(step))
+            profile.update(profile_start(step, args))
 
     hidden = tuple(args.hidden)
     start = time.time()
@@ -90,7 +96,7 @@ def run(args) -> dict:
             num_envs=args.num_envs, num_eval_envs=args.eval_envs, learning_rate=args.lr, discounting=0.99,
             batch_size=args.batch_size, grad_updates_per_step=args.updates_per_step, tau=0.005,
             min_replay_size=args.learning_starts, max_replay_size=args.buffer_size, num_evals=args.num_evals,
-            seed=args.seed, progress_fn=progress, deterministic_eval=True,
+            seed=args.seed, progress_fn=progress, deterministic_eval=True, eval_env=eval_env,
             network_factory=functools.partial(sac_networks.make_sac_networks, hidden_layer_sizes=hidden),
         )
     else:
@@ -99,29 +105,68 @@ def run(args) -> dict:
             num_envs=args.num_envs, num_eval_envs=args.eval_envs, learning_rate=args.lr, discounting=0.99,
             unroll_length=args.unroll_length, batch_size=ppo_batch_size(args.num_envs, args.ppo_minibatches, args.ppo_batch_size), num_minibatches=args.ppo_minibatches,
             num_updates_per_batch=args.ppo_epochs, normalize_observations=True, num_evals=args.num_evals,
-            seed=args.seed, progress_fn=progress, deterministic_eval=True,
+            seed=args.seed, progress_fn=progress, deterministic_eval=True, eval_env=eval_env,
             network_factory=functools.partial(ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=hidden,
                                               value_hidden_layer_sizes=hidden),
         )
     return summarize(args, reports, timings, start, shimmed, finished=True)
 
 
-def profile_start(step: int) -> dict:
-    """Start a jax.profiler trace after a report: it covers the next training epoch and evaluation."""
-    import tempfile
+def named_env_step(env):
+    """`env` with its step under `jax.named_scope("env_step")`, the scope our training loop puts it
+    in, so that a profile of Brax's loop attributes the env's kernels as bench/profile_chunk does ours.
+    A scope is metadata: the compiled program is the same."""
+    import jax
+    from brax.envs.base import Wrapper
 
+    class NamedEnvStep(Wrapper):
+        def step(self, state, action):
+            with jax.named_scope("env_step"):
+                return self.env.step(state, action)
+
+    return NamedEnvStep(env)
+
+
+def stand_in_eval_env(env):
+    """An env of `env`'s sizes that simulates nothing: Brax evaluates at every report, inside the
+    profiled window, and a real evaluation (600 sequential env steps, about 1.1M kernels on an H100)
+    would outnumber the training epoch's kernels several times over. Used only when profiling:
+    that run's evaluation rewards mean nothing."""
+    import jax.numpy as jnp
+    from brax.envs.base import Env, State
+
+    class StandIn(Env):
+        observation_size = env.observation_size
+        action_size = env.action_size
+        backend = env.backend
+
+        def reset(self, rng):
+            zero = jnp.zeros(())
+            return State(pipeline_state=None, obs=jnp.zeros(self.observation_size), reward=zero, done=zero)
+
+        def step(self, state, action):
+            return state.replace(reward=jnp.sum(action) * 0.0)
+
+    return StandIn()
+
+
+def profile_start(step: int, args) -> dict:
+    """Start a jax.profiler trace after a report: it covers the next training epoch and evaluation."""
     import jax
 
     trace_dir = tempfile.mkdtemp(prefix="brax_profile_")
     jax.profiler.start_trace(trace_dir, create_perfetto_trace=True)
-    return {"trace_dir": trace_dir, "from_step": int(step), "start": time.perf_counter()}
+    return {"trace_dir": trace_dir, "from_step": int(step), "start": time.perf_counter(),
+            "hlo_dump": args.hlo_dump}
 
 
 def profile_stop(profile: dict, step: int, args) -> None:
     """Stop the trace at the next report and write bench/profile_chunk's summary of it to --profile-json.
 
     Brax keeps its training epoch inside `train()`, so it cannot be traced alone; the window holds
-    one training epoch and one evaluation, told apart by their XLA modules ("modules")."""
+    one training epoch and the stand-in evaluation, told apart by their XLA modules ("modules").
+    "training_epoch" summarises the busiest module alone, its kernels put in phases through the HLO
+    XLA dumped for it (see `hlo_dump_flags`), where the dump exists."""
     import shutil
 
     import jax
@@ -133,14 +178,49 @@ def profile_stop(profile: dict, step: int, args) -> None:
     events = profile_chunk.read_trace_events(profile["trace_dir"])
     shutil.rmtree(profile["trace_dir"], ignore_errors=True)
     env_steps = int(step) - profile["from_step"]
+    batched_steps = max(1, env_steps // args.num_envs)
     out = {"algo": f"brax_{args.algo}", "num_envs": args.num_envs, "env_steps_in_window": env_steps,
            "batched_env_steps_in_window": env_steps // args.num_envs, "device": str(jax.devices()[0].device_kind),
-           **profile_chunk.summarise(events, wall_s, {})}
-    # the busiest module is the training epoch's; the evaluation's runs far fewer env steps
-    train_module = next(iter(out["modules"].values()), {"kernels": 0})
-    out["training_kernels_per_batched_step"] = train_module["kernels"] / max(1, out["batched_env_steps_in_window"])
+           "evaluation": "stand-in env, no physics", **profile_chunk.summarise(events, wall_s, {})}
+    # the busiest module is the training epoch's; the stand-in evaluation's kernels are a few per step
+    train_name = next((m for m in out["modules"] if m != "?"), "?")
+    train_events = [e for e in events if e.get("args", {}).get("hlo_module", "?") == train_name]
+    op_names, hlo_file = training_op_names(profile.get("hlo_dump"), train_name)
+    epoch = profile_chunk.summarise(train_events, wall_s, op_names)
+    epoch.update(module=train_name, hlo_file=hlo_file,
+                 kernels_per_batched_step=epoch["kernels"] / batched_steps,
+                 phases_per_batched_step={p: {"kernels": v["kernels"] / batched_steps,
+                                              "kernel_ms": v["kernel_s"] * 1e3 / batched_steps}
+                                          for p, v in epoch["phases"].items()})
+    out["training_epoch"] = epoch
+    out["training_kernels_per_batched_step"] = epoch["kernels_per_batched_step"]
     write_json(args.profile_json, out)
-    print(f"  profiled {env_steps:,} env steps: {out['kernels']} kernels, busy {out['busy_s']:.2f} of {wall_s:.2f} s")
+    env = epoch["phases_per_batched_step"].get("env_step", {"kernels": 0, "kernel_ms": 0.0})
+    print(f"  profiled {env_steps:,} env steps: {out['kernels']} kernels, busy {out['busy_s']:.2f} of {wall_s:.2f} s; "
+          f"training epoch {epoch['kernels_per_batched_step']:.0f} kernels per batched step, env_step "
+          f"{env['kernels']:.0f} of them, {env['kernel_ms']:.2f} ms", flush=True)
+
+
+def hlo_dump_flags(dump_dir: str) -> str:
+    """XLA_FLAGS that dump each module's optimised HLO as text, read by `training_op_names`. They act
+    only if set before JAX starts its backend (on the GPU run; not in the in-process CPU tests)."""
+    return f"--xla_dump_to={dump_dir} --xla_dump_hlo_as_text"
+
+
+def training_op_names(dump_dir: str | None, module: str) -> tuple[dict[str, str], str | None]:
+    """{kernel name: JAX name stack} of `module`'s optimised HLO in dump_dir, and the file read.
+    Several of Brax's pmapped functions share one module name: the training epoch is the largest
+    program of that name that steps the env."""
+    from bench import profile_chunk
+
+    if not dump_dir:
+        return {}, None
+    files = sorted(Path(dump_dir).glob(f"*.{module}.*after_optimizations.txt"), key=lambda f: -f.stat().st_size)
+    for f in files:
+        text = f.read_text()
+        if "env_step" in text:
+            return profile_chunk.hlo_op_names(text), f.name
+    return {}, None
 
 
 def summarize(args, reports: list[tuple[float, int, float]], timings: list[dict], start: float, shimmed: bool,
@@ -166,6 +246,8 @@ def summarize(args, reports: list[tuple[float, int, float]], timings: list[dict]
         "brax_training_sps": brax_sps, "between_reports_env_steps_per_s": between_reports,
         "reports": [(t - start, s, r) for t, s, r in reports], "brax_timings": timings,
         "final_eval_reward": reports[-1][2] if reports else None,
+        # a profiled run evaluates a stand-in env (see stand_in_eval_env): its rewards mean nothing
+        "eval_env": "stand-in, no physics" if args.profile_report else "LaikagoWalk",
         "shim_installed": shimmed, "device": str(jax.devices()[0].device_kind), "jax": jax.__version__,
     }
 
@@ -205,10 +287,19 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--profile-report", type=int, default=None, metavar="K",
                    help="trace with jax.profiler from report K-1 to report K (K >= 2) and write a summary to --profile-json")
     p.add_argument("--profile-json", type=Path, default=None)
+    p.add_argument("--hlo-dump", default=None, metavar="DIR",
+                   help="with --profile-report: have XLA dump its optimised HLO here, so that the training epoch's "
+                        "kernels are put in phases (env_step and the rest)")
     args = p.parse_args(argv)
     args.total_steps = int(args.total_steps)
     if args.profile_report is not None and not (2 <= args.profile_report <= args.num_evals and args.profile_json):
         p.error("--profile-report K needs 2 <= K <= --num-evals and --profile-json")
+    if args.hlo_dump and not args.profile_report:
+        p.error("--hlo-dump is for --profile-report")
+    if args.hlo_dump:
+        if "jax" in sys.modules:  # XLA reads its flags once, when the backend starts
+            print("--hlo-dump: JAX is imported already, XLA may not dump; phases then come from the trace alone")
+        os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} {hlo_dump_flags(args.hlo_dump)}".strip()
     result = run(args)
     print(json.dumps({k: v for k, v in result.items() if k not in ("reports", "brax_timings")}, indent=1))
     write_json(args.json, result)

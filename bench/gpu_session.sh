@@ -33,7 +33,8 @@
 #                  conditionals, which XLA otherwise runs from the host, one iteration at a time
 #   ct_cmdbuf_off  the same with command buffers off
 #   ours_prof      bench.profile_chunk: one RE-TD3 chunk under jax.profiler, kernels per phase
-#   brax_prof      bench.brax_peer --algo sac with one training epoch under jax.profiler, the same summary
+#   brax_prof      bench.brax_peer --algo sac with one training epoch under jax.profiler, the same summary,
+#                  its kernels put in phases through XLA's HLO dump (give it STAGE_LIMIT=420 or so)
 #   uc             bench.update_cost: ours (with the draw-in-loop variants) beside Brax SAC's update
 #   env_prof       bench.env_throughput at 4096 envs with its variants and profile
 #   brax_ppo       bench.brax_peer --algo ppo, 10M steps at 4096 envs
@@ -71,7 +72,7 @@ stage() {  # stage NAME COMMAND...: run if picked and time is left; log, time an
   rc=$?
   t1=$(date +%s.%N)
   awk -v n="$name" -v rc="$rc" -v a="$t0" -v b="$t1" 'BEGIN { printf "%s: rc %d, process %.1f s\n", n, rc, b - a }' | tee -a "$SUMMARY"
-  grep -E "compiled the training chunk|wall clock|before the run|final eval|sequential|overlapped|x Brax|env steps/s|second run" "$R/$name.log" | tail -8 >>"$SUMMARY"
+  grep -E "compiled the training chunk|wall clock|before the run|final eval|sequential|overlapped|x Brax|env steps/s|second run|profiled|chunk .* ms" "$R/$name.log" | tail -8 >>"$SUMMARY"
   if [[ -f "/tmp/runs/$name$TAG/summary.json" ]]; then cp "/tmp/runs/$name$TAG/summary.json" "$R/$name.summary.json"; fi
   tar czf "$OUT/r.tgz.part" -C "$R" . && mv "$OUT/r.tgz.part" "$OUT/r.tgz"
 }
@@ -113,7 +114,8 @@ for algo in retd3 td3 sac; do
     --eval-every 1000000 --json "$R/ours_$algo.json"
 done
 stage ours_prof "$PY" -m bench.profile_chunk --algo retd3 --num-envs 4096 --json "$R/ours_prof.json"
-stage brax_prof "${BRAX_SAC[@]}" --total-steps 3e6 --num-evals 6 --profile-report 4 --profile-json "$R/brax_prof.json" --json "$R/brax_prof_run.json"
+stage brax_prof "${BRAX_SAC[@]}" --total-steps 1.5e6 --num-evals 6 --profile-report 4 --profile-json "$R/brax_prof.json" \
+  --hlo-dump "/tmp/brax_hlo$TAG" --json "$R/brax_prof_run.json"
 stage uc "$PY" -m bench.update_cost --batch-size 4096 --updates 16 --repeats 5 \
   --learners retd3 retd3_draw_in_loop sac sac_draw_in_loop td3 brax_sac --json "$R/update_cost.json"
 stage env_prof "$PY" -m bench.env_throughput --num-envs 4096 --steps 100 --repeats 3 --variant-envs 4096 \

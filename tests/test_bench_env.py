@@ -93,6 +93,11 @@ def test_brax_peer_sac_runs_on_our_env_toy_cpu(tmp_path):
     profile = json.loads((tmp_path / "profile.json").read_text())
     assert profile["env_steps_in_window"] == result["reports"][2][1] - result["reports"][1][1] > 0
     assert profile["kernels"] > 0 and sum(m["kernels"] for m in profile["modules"].values()) == profile["kernels"]
+    # the training epoch alone, and its env steps under the scope our training loop uses
+    epoch = profile["training_epoch"]
+    assert epoch["module"] in profile["modules"] and 0 < epoch["kernels"] <= profile["kernels"]
+    assert epoch["hlo_file"] is None  # no --hlo-dump: phases from the trace alone
+    assert written["eval_env"] == "stand-in, no physics"  # the profiled run's evaluation simulates nothing
     with pytest.raises(SystemExit):
         brax_peer.main(["--num-evals", "3", "--profile-report", "4", "--profile-json", str(tmp_path / "p.json")])
     times = [t for t, _, _ in result["reports"]]
@@ -104,6 +109,27 @@ def test_brax_peer_sac_runs_on_our_env_toy_cpu(tmp_path):
     assert result["env_steps_per_s"] == result["brax_training_sps"]
     assert len(result["brax_timings"]) == 3 and _positive(result["brax_timings"][2]["training/sps"])
     assert math.isfinite(result["final_eval_reward"])
+
+
+def test_brax_peer_reads_the_training_epoch_from_the_largest_dumped_module_that_steps_the_env(tmp_path):
+    from bench import brax_peer
+    from bench.brax_peer import training_op_names
+
+    line = '  %loop_fusion.{i} = f32[4]{{0}} fusion(f32[4]{{0}} %p), kind=kLoop, metadata={{op_name="{name}"}}\n'
+    (tmp_path / "module_0001.jit__fun.sm_9.0_gpu_after_optimizations.txt").write_text(
+        line.format(i=1, name="jit(_fun)/env_step/add"))  # the prefill: steps the env, smaller
+    (tmp_path / "module_0002.jit__fun.sm_9.0_gpu_after_optimizations.txt").write_text(
+        line.format(i=1, name="jit(_fun)/env_step/mul") + line.format(i=2, name="jit(_fun)/sgd_step/dot") * 3)
+    (tmp_path / "module_0003.jit__fun.sm_9.0_gpu_after_optimizations.txt").write_text(
+        line.format(i=1, name="jit(_fun)/init/iota") * 9)  # larger, but no env step
+    (tmp_path / "module_0004.jit__fun.before_optimizations.txt").write_text(line.format(i=1, name="x") * 20)
+    names, chosen = training_op_names(str(tmp_path), "jit__fun")
+    assert chosen == "module_0002.jit__fun.sm_9.0_gpu_after_optimizations.txt"
+    assert names["loop_fusion_1"] == "jit(_fun)/env_step/mul" and names["loop_fusion_2"] == "jit(_fun)/sgd_step/dot"
+    assert training_op_names(str(tmp_path), "jit_other") == ({}, None)
+    assert training_op_names(None, "jit__fun") == ({}, None)
+    with pytest.raises(SystemExit):  # a dump only means something with a profile
+        brax_peer.main(["--hlo-dump", str(tmp_path)])
 
 
 def test_brax_peer_keeps_the_reports_of_a_run_cut_off(tmp_path, monkeypatch):
