@@ -88,15 +88,42 @@ def busy_time(events: list[dict]) -> float:
     return total
 
 
+def idle_before(events: list[dict], phases: list[str]) -> dict[str, float]:
+    """{phase: device idle time (us) that ends with a kernel of that phase}: each gap in which no
+    kernel runs is charged to the kernel that ends it, i.e. to the phase the device was waiting to
+    start (a host round trip, or launches slower than the kernels). phases[i] is events[i]'s."""
+    idle = collections.defaultdict(float)
+    end = None
+    for start, stop, phase in sorted((e["ts"], e["ts"] + e["dur"], p) for e, p in zip(events, phases)):
+        if end is not None and start > end:
+            idle[phase] += start - end
+        end = stop if end is None else max(end, stop)
+    return dict(idle)
+
+
+def other_after(events: list[dict], phases: list[str]) -> dict[str, int]:
+    """{phase: how many unattributed ("other") kernels run next after a kernel of that phase}: where
+    the kernels without a name (copies XLA inserts, cuBLAS's) sit in the timeline."""
+    counts = collections.Counter()
+    last = "start"
+    for _, phase in sorted(((e["ts"], p) for e, p in zip(events, phases)), key=lambda tp: tp[0]):
+        if phase == "other":
+            counts[last] += 1
+        else:
+            last = phase
+    return dict(counts)
+
+
 def summarise(events: list[dict], wall_s: float, op_names: dict[str, str], top: int = 25) -> dict:
     by_phase = collections.defaultdict(lambda: [0.0, 0])
     by_name = collections.defaultdict(lambda: [0.0, 0, ""])
     by_module = collections.defaultdict(lambda: [0.0, 0])
-    for e in events:
+    event_phases = [phase_of(e, op_names) for e in events]
+    idle = idle_before(events, event_phases)
+    for e, phase in zip(events, event_phases):
         module = by_module[e.get("args", {}).get("hlo_module", "?")]
         module[0] += e["dur"]
         module[1] += 1
-        phase = phase_of(e, op_names)
         by_phase[phase][0] += e["dur"]
         by_phase[phase][1] += 1
         entry = by_name[e["name"]]
@@ -111,8 +138,10 @@ def summarise(events: list[dict], wall_s: float, op_names: dict[str, str], top: 
         "kernels": len(events),
         "busy_s": busy_s,
         "busy_fraction": busy_s / wall_s if wall_s else None,
-        "phases": {p: {"kernel_s": t / 1e6, "kernels": n, "share": t / 1e6 / kernel_s if kernel_s else None}
+        "phases": {p: {"kernel_s": t / 1e6, "kernels": n, "share": t / 1e6 / kernel_s if kernel_s else None,
+                       "idle_before_s": idle.get(p, 0.0) / 1e6}
                    for p, (t, n) in sorted(by_phase.items(), key=lambda kv: -kv[1][0])},
+        "other_after": other_after(events, event_phases),
         "modules": {m: {"kernel_s": t / 1e6, "kernels": n} for m, (t, n) in sorted(by_module.items(), key=lambda kv: -kv[1][0])},
         "top_kernels": [{"name": name, "total_ms": t / 1e3, "count": n, "phase": phase}
                         for name, (t, n, phase) in sorted(by_name.items(), key=lambda kv: -kv[1][0])[:top]],
@@ -160,7 +189,8 @@ def main(argv: list[str] | None = None) -> dict:
     print(f"{out['algo']} {out['num_envs']} envs: chunk {wall_s * 1e3:.1f} ms, {out['kernels']} kernels, "
           f"busy {out['busy_s'] * 1e3:.1f} ms")
     for phase, v in out["phases"].items():
-        print(f"  {phase:>14}: {v['kernel_s'] * 1e3:9.2f} ms in {v['kernels']:6d} kernels")
+        print(f"  {phase:>14}: {v['kernel_s'] * 1e3:9.2f} ms in {v['kernels']:6d} kernels, "
+              f"{v['idle_before_s'] * 1e3:8.2f} ms idle before them")
     write_json(args.json, out)
     return out
 

@@ -295,7 +295,7 @@ def test_profile_chunk_puts_kernels_in_their_named_phases_toy_cpu(tmp_path):
 
 
 def test_profile_phase_of_a_kernel_comes_from_its_hlo_name_stack():
-    from bench.profile_chunk import busy_time, hlo_op_names, phase_of
+    from bench.profile_chunk import busy_time, hlo_op_names, idle_before, other_after, phase_of
 
     hlo = ('  %loop_fusion.3 = f32[4]{0} fusion(f32[4]{0} %p), kind=kLoop, calls=%f, '
            'metadata={op_name="jit(multi_chunk)/while/body/learn/critic_update/add"}\n'
@@ -306,6 +306,11 @@ def test_profile_phase_of_a_kernel_comes_from_its_hlo_name_stack():
     assert phase_of({"name": "memcpy32_post", "args": {}}, names) == "other"
     # overlapping kernels count once: [0, 10] U [5, 12] U [20, 21]
     assert busy_time([{"ts": 0, "dur": 10}, {"ts": 5, "dur": 7}, {"ts": 20, "dur": 1}]) == 13
+    # each gap goes to the kernel that ends it: 12 -> 20 to "b", 21 -> 30 to "a"; none before the first
+    timeline = [{"ts": 30, "dur": 2}, {"ts": 0, "dur": 10}, {"ts": 5, "dur": 7}, {"ts": 20, "dur": 1}]
+    assert idle_before(timeline, ["a", "a", "b", "b"]) == {"b": 8, "a": 9}
+    # unnamed kernels are placed after the named one before them: 0 "a", 5 other, 20 "b", 30 other
+    assert other_after(timeline, ["other", "a", "other", "b"]) == {"a": 1, "b": 1}
 
 
 def test_launch_overhead_times_both_orders_in_fresh_processes(tmp_path):
