@@ -128,3 +128,25 @@ def test_launch_plot_cuts_each_run_at_its_timeline_or_its_phases(tmp_path, capsy
         with pytest.raises(SystemExit):
             plot_launch.main(bad + ["--out", str(out)])
     assert "not a train.py summary.json" in capsys.readouterr().err
+
+
+def test_profile_plot_splits_each_loop_into_env_and_the_rest_kernels_and_idle(tmp_path):
+    from bench import plot_profile
+
+    run = DATA / "h200_2026-12-21_s28" / "call2"
+    ours, brax = (json.loads((run / f).read_text()) for f in ("ours_prof.json", "brax_prof.json"))
+    for profile, phases, steps in ((ours, ours["phases"], ours["steps_per_chunk"]),
+                                   (brax, brax["training_epoch"]["phases"], brax["batched_env_steps_in_window"])):
+        parts = plot_profile.per_step(profile)
+        assert list(parts) == [label for label, _ in plot_profile.PARTS]
+        # every phase's kernels and idle land in exactly one part
+        total = sum(v["kernel_s"] + v["idle_before_s"] for v in phases.values())
+        assert sum(parts.values()) == pytest.approx(1e3 * total / steps)
+        assert parts["env step: kernels"] == pytest.approx(1e3 * phases["env_step"]["kernel_s"] / steps)
+    out = tmp_path / "profile.png"
+    bars = plot_profile.main([f"ours, N = 4={run / 'ours_prof.json'}", f"Brax={run / 'brax_prof.json'}", "--out", str(out)])
+    assert list(bars) == ["ours, N = 4", "Brax"] and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    old_profile = DATA / "h100_2026-12-21_s27" / "host4_profile" / "ours_prof.json"  # before idle times
+    for bad in (["no-label.json"], [f"x={tmp_path / 'missing.json'}"], [f"x={old_profile}"]):
+        with pytest.raises(SystemExit):
+            plot_profile.main(bad + ["--out", str(out)])
