@@ -27,6 +27,7 @@ import json
 import math
 import shutil
 import signal
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -318,6 +319,7 @@ class Checkpoints:
 
         self._ocp = ocp
         self.save_buffer = save_buffer
+        self._closed = False
         self.manager = ocp.CheckpointManager(
             directory.absolute(),
             options=ocp.CheckpointManagerOptions(max_to_keep=2, enable_async_checkpointing=False),
@@ -383,7 +385,9 @@ class Checkpoints:
         return ts
 
     def close(self) -> None:
-        self.manager.close()
+        if not self._closed:  # the normal end and the error path may both close
+            self._closed = True
+            self.manager.close()
 
 
 # ------------------------------------------------------------------------------------------------
@@ -431,7 +435,9 @@ class MetricsLog:
         self.tb.flush()
 
     def close(self) -> None:
-        self.tb.close()
+        if self.tb is not None:  # the normal end and the error path may both close
+            self.tb.close()
+            self.tb = None
 
 
 # ------------------------------------------------------------------------------------------------
@@ -562,7 +568,10 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
     seconds = {"build": time.time() - launch, "init": 0.0, "compile": 0.0, "train": 0.0, "evaluate": 0.0, "checkpoint": 0.0}
     host = {"wall_time": 0.0}
     start_step = None
-    try:  # every refused resume closes the manager: no orbax threads left in a long-lived process
+    log = None
+    # Whatever fails from here on closes the checkpoint manager and the log, a refused resume as
+    # well as a crash: no orbax threads or open files left in a long-lived process.
+    try:
         if resume and checkpoints.latest_step() is None:
             raise RunError(f"--resume {run_dir}: the run has no checkpoint yet; nothing to continue")
         # XLA compiles outside the GIL, so on one device init, the chunk and the evaluation compile
@@ -581,130 +590,154 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
             hint = LEGACY_START_STATES_HINT if saved_without_start_states and cfg["start_states"] == "fixed" else ""
             with _timed(seconds, "init"):
                 stored, start_step, host = checkpoints.load(shapes, host, hint)
-    except RunError:
+        if resume:  # only now: a resume refused above leaves the run directory as it was
+            (run_dir / CONFIG_FILE).write_text(json.dumps(cfg, indent=2) + "\n")
+        # Two workers: init and the metrics log are what training waits for, so they start first. The
+        # evaluation is first needed after a chunk or more; it is traced only once the log is open, as
+        # both hold the GIL: with a warm cache, tracing it beside the log's import delayed training by
+        # 4.3 s (H100, docs/benchmarks.md, "The 30 s launch on four H100s"). matplotlib's import,
+        # needed last, takes the next free worker.
+        pool = concurrent.futures.ThreadPoolExecutor(2)
+        options, side_options = (FAST_COMPILE_OPTIONS, FAST_COMPILE_SIDE_OPTIONS) if fast_compile else (None, None)
+
+        def compile_and_run_init():
+            compiled = init.lower(keys).compile(side_options)
+            mark("init compiled")
+            out = jax.block_until_ready(compiled(keys))
+            mark("init ran")
+            return out
+
+        def open_log():
+            opened = MetricsLog(run_dir, start_step if resume else None)
+            mark("metrics log opened")
+            return opened
+
+        def compile_evaluate(evaluate=evaluate):
+            opened_log.result()
+            lowered = evaluate.lower(shapes.agent.actor_params, eval_keys)
+            mark("evaluation lowered")
+            compiled = lowered.compile(side_options)
+            mark("evaluation compiled")
+            return compiled
+
+        with _timed(seconds, "compile"):
+            lowered_chunk = train_chunk.lower(shapes)
+            mark("chunk lowered")
+            initialised = None if sharded else pool.submit(compile_and_run_init)
+            # Opening the log imports TensorBoard's writer: 3-4 s on the H200's host, on the critical
+            # path when it followed the compilation (docs/benchmarks.md, "The launch, step by step").
+            opened_log = pool.submit(open_log)
+            evaluate = pool.submit(compile_evaluate)
+            pool.submit(figures.pyplot)  # for the reward curve at the end, imported while XLA compiles
+            train_chunk = lowered_chunk.compile(options)
+            mark("chunk compiled")
+        pool.shutdown(wait=False)
+        print(f"compiled the training chunk in {seconds['compile']:.1f} s{' (--fast-compile)' if fast_compile else ''} "
+              "(init and the evaluation compile on meanwhile)")
+        with _timed(seconds, "init"):  # waiting for init and the metrics log (sharded: init already ran); a resume's load is counted here too
+            ts = shapes if sharded else initialised.result()
+            if resume:
+                ts = checkpoints.apply(ts, stored)
+                print(f"resumed {run_dir} at {start_step:,} env steps")
+            log = opened_log.result()
+        mark("training starts")
+
+        env_steps = int(np.asarray(ts.env_steps)[0])
+        total = cfg["total_steps"]
+        next_eval = (env_steps // cfg["eval_every"] + 1) * cfg["eval_every"]
+        next_ckpt = (env_steps // cfg["checkpoint_every"] + 1) * cfg["checkpoint_every"]
+        latest_eval = float("nan")
+        last_evaluation = None  # (env_steps, result): the final one is reused by `finish`
+
+        stop = {"requested": False}
+
+        def request_stop(signum, frame):  # finish the chunk, checkpoint, then exit
+            stop["requested"] = True
+
+        old_handler = signal.signal(signal.SIGTERM, request_stop)
+        bar = _progress(cfg["progress"], total, env_steps)
+        t0 = launch - host["wall_time"]
+        try:
+            while env_steps < total and not stop["requested"]:
+                chunk_start = time.time()
+                ts, metrics = train_chunk(ts)
+                metrics = jax.tree.map(np.asarray, metrics)
+                env_steps = int(metrics["env_steps"][0])
+                if "first chunk done" not in timeline:
+                    mark("first chunk done")
+                chunk_s = time.time() - chunk_start
+                seconds["train"] += chunk_s
+                sps = per_chunk * len(seeds) / chunk_s
+                rows = [dict(_train_row(metrics, s), steps_per_sec=sps, wall_time=time.time() - t0) for s in range(len(seeds))]
+                if env_steps >= next_eval or env_steps >= total:
+                    evaluate = _compiled(evaluate, seconds)
+                    with _timed(seconds, "evaluate"):
+                        last_evaluation = (env_steps, evaluate(ts.agent.actor_params, eval_keys))
+                        ev = eval_summary(last_evaluation[1])
+                    for r, e in zip(rows, ev):
+                        r.update(e)
+                    latest_eval = float(np.mean([e["eval_return"] for e in ev]))
+                    if cfg["snapshots"]:
+                        export_policies(cfg, env, ts, ev, run_dir / SNAPSHOT_DIR, SNAPSHOT_PATTERN)
+                    next_eval += cfg["eval_every"]
+                log.add(env_steps, rows, seeds)
+                if env_steps >= next_ckpt:
+                    with _timed(seconds, "checkpoint"):
+                        checkpoints.save(ts, env_steps, {"wall_time": time.time() - t0})
+                    next_ckpt += cfg["checkpoint_every"]
+                returns = [r["episode_return"] for r in rows if np.isfinite(r.get("episode_return", np.nan))]
+                bar.update(env_steps, sps, latest_eval, float(np.mean(returns)) if returns else float("nan"))
+        except KeyboardInterrupt:
+            stop["requested"] = True
+        except Exception:
+            save_after_crash(checkpoints, ts, {"wall_time": time.time() - t0}, run_dir)
+            raise
+        finally:
+            signal.signal(signal.SIGTERM, old_handler)
+            bar.close()
+        with _timed(seconds, "checkpoint"):
+            if _intact(ts) and checkpoints.latest_step() != env_steps:
+                checkpoints.save(ts, env_steps, {"wall_time": time.time() - t0})
+            last_checkpoint = checkpoints.latest_step()
+            checkpoints.close()
+        log.close()
+        if stop["requested"]:
+            saved = f"last checkpoint at {last_checkpoint:,} env steps" if last_checkpoint is not None else "no checkpoint yet"
+            print(f"stopped at {env_steps:,} env steps; {saved}. Continue with: python train.py --resume {run_dir}")
+            return {"stopped": True, "env_steps": env_steps}
+    except BaseException:
         checkpoints.close()
+        if log is not None:
+            log.close()
         raise
-    if resume:  # only now: a resume refused above leaves the run directory as it was
-        (run_dir / CONFIG_FILE).write_text(json.dumps(cfg, indent=2) + "\n")
-    # Two workers: init and the metrics log are what training waits for, so they start first. The
-    # evaluation is first needed after a chunk or more; it is traced only once the log is open, as
-    # both hold the GIL: with a warm cache, tracing it beside the log's import delayed training by
-    # 4.3 s (H100, docs/benchmarks.md, "The 30 s launch on four H100s"). matplotlib's import,
-    # needed last, takes the next free worker.
-    pool = concurrent.futures.ThreadPoolExecutor(2)
-    options, side_options = (FAST_COMPILE_OPTIONS, FAST_COMPILE_SIDE_OPTIONS) if fast_compile else (None, None)
-
-    def compile_and_run_init():
-        compiled = init.lower(keys).compile(side_options)
-        mark("init compiled")
-        out = jax.block_until_ready(compiled(keys))
-        mark("init ran")
-        return out
-
-    def open_log():
-        opened = MetricsLog(run_dir, start_step if resume else None)
-        mark("metrics log opened")
-        return opened
-
-    def compile_evaluate(evaluate=evaluate):
-        opened_log.result()
-        lowered = evaluate.lower(shapes.agent.actor_params, eval_keys)
-        mark("evaluation lowered")
-        compiled = lowered.compile(side_options)
-        mark("evaluation compiled")
-        return compiled
-
-    with _timed(seconds, "compile"):
-        lowered_chunk = train_chunk.lower(shapes)
-        mark("chunk lowered")
-        initialised = None if sharded else pool.submit(compile_and_run_init)
-        # Opening the log imports TensorBoard's writer: 3-4 s on the H200's host, on the critical
-        # path when it followed the compilation (docs/benchmarks.md, "The launch, step by step").
-        opened_log = pool.submit(open_log)
-        evaluate = pool.submit(compile_evaluate)
-        pool.submit(figures.pyplot)  # for the reward curve at the end, imported while XLA compiles
-        train_chunk = lowered_chunk.compile(options)
-        mark("chunk compiled")
-    pool.shutdown(wait=False)
-    print(f"compiled the training chunk in {seconds['compile']:.1f} s{' (--fast-compile)' if fast_compile else ''} "
-          "(init and the evaluation compile on meanwhile)")
-    with _timed(seconds, "init"):  # waiting for init and the metrics log (sharded: init already ran); a resume's load is counted here too
-        ts = shapes if sharded else initialised.result()
-        if resume:
-            ts = checkpoints.apply(ts, stored)
-            print(f"resumed {run_dir} at {start_step:,} env steps")
-        log = opened_log.result()
-    mark("training starts")
-
-    env_steps = int(np.asarray(ts.env_steps)[0])
-    total = cfg["total_steps"]
-    next_eval = (env_steps // cfg["eval_every"] + 1) * cfg["eval_every"]
-    next_ckpt = (env_steps // cfg["checkpoint_every"] + 1) * cfg["checkpoint_every"]
-    latest_eval = float("nan")
-    last_evaluation = None  # (env_steps, result): the final one is reused by `finish`
-
-    stop = {"requested": False}
-
-    def request_stop(signum, frame):  # finish the chunk, checkpoint, then exit
-        stop["requested"] = True
-
-    old_handler = signal.signal(signal.SIGTERM, request_stop)
-    bar = _progress(cfg["progress"], total, env_steps)
-    t0 = launch - host["wall_time"]
-    try:
-        while env_steps < total and not stop["requested"]:
-            chunk_start = time.time()
-            ts, metrics = train_chunk(ts)
-            metrics = jax.tree.map(np.asarray, metrics)
-            env_steps = int(metrics["env_steps"][0])
-            if "first chunk done" not in timeline:
-                mark("first chunk done")
-            chunk_s = time.time() - chunk_start
-            seconds["train"] += chunk_s
-            sps = per_chunk * len(seeds) / chunk_s
-            rows = [dict(_train_row(metrics, s), steps_per_sec=sps, wall_time=time.time() - t0) for s in range(len(seeds))]
-            if env_steps >= next_eval or env_steps >= total:
-                evaluate = _compiled(evaluate, seconds)
-                with _timed(seconds, "evaluate"):
-                    last_evaluation = (env_steps, evaluate(ts.agent.actor_params, eval_keys))
-                    ev = eval_summary(last_evaluation[1])
-                for r, e in zip(rows, ev):
-                    r.update(e)
-                latest_eval = float(np.mean([e["eval_return"] for e in ev]))
-                if cfg["snapshots"]:
-                    export_policies(cfg, env, ts, ev, run_dir / SNAPSHOT_DIR, SNAPSHOT_PATTERN)
-                next_eval += cfg["eval_every"]
-            log.add(env_steps, rows, seeds)
-            if env_steps >= next_ckpt:
-                with _timed(seconds, "checkpoint"):
-                    checkpoints.save(ts, env_steps, {"wall_time": time.time() - t0})
-                next_ckpt += cfg["checkpoint_every"]
-            returns = [r["episode_return"] for r in rows if np.isfinite(r.get("episode_return", np.nan))]
-            bar.update(env_steps, sps, latest_eval, float(np.mean(returns)) if returns else float("nan"))
-    except KeyboardInterrupt:
-        stop["requested"] = True
-    finally:
-        signal.signal(signal.SIGTERM, old_handler)
-        bar.close()
-    # Ctrl-C inside a chunk leaves `ts` donated to the interrupted call: then the last periodic
-    # checkpoint is what survives.
-    intact = not any(getattr(x, "is_deleted", lambda: False)() for x in jax.tree.leaves(ts))
-    with _timed(seconds, "checkpoint"):
-        if intact and checkpoints.latest_step() != env_steps:
-            checkpoints.save(ts, env_steps, {"wall_time": time.time() - t0})
-        last_checkpoint = checkpoints.latest_step()
-        checkpoints.close()
-    log.close()
-    if stop["requested"]:
-        saved = f"last checkpoint at {last_checkpoint:,} env steps" if last_checkpoint is not None else "no checkpoint yet"
-        print(f"stopped at {env_steps:,} env steps; {saved}. Continue with: python train.py --resume {run_dir}")
-        return {"stopped": True, "env_steps": env_steps}
-
     mark("training done")
     final = last_evaluation[1] if last_evaluation and last_evaluation[0] == env_steps else None
     startup = None if started is None else launch - started
     return finish(cfg, run_dir, env, ts, _compiled(evaluate, seconds), eval_keys, log.rows, t0, seconds, final,
                   launch={"startup_s": startup, "timeline_s": timeline})
+
+
+def _intact(ts) -> bool:
+    """False if `ts` was donated to a call that did not return (Ctrl-C or an error inside a chunk):
+    then the last periodic checkpoint is what survives."""
+    return not any(getattr(x, "is_deleted", lambda: False)() for x in jax.tree.leaves(ts))
+
+
+def save_after_crash(checkpoints: "Checkpoints", ts, host: dict[str, float], run_dir: Path) -> None:
+    """On an error in the training loop (an evaluation, the log's disk, a policy export), save the
+    state of the last whole chunk, if it survived, so that `--resume` loses nothing; the error
+    itself is raised again by the caller. Orbax keeps the previous checkpoint beside it."""
+    step = int(np.asarray(ts.env_steps)[0]) if _intact(ts) else None
+    try:
+        if step is not None and checkpoints.latest_step() != step:
+            checkpoints.save(ts, step, host)
+    except Exception as e:  # the original error matters more; say why nothing newer was saved
+        print(f"training failed, and saving its state failed too ({type(e).__name__}: {e})", file=sys.stderr)
+        step = None
+    latest = checkpoints.latest_step()
+    saved = f"the last checkpoint is at {latest:,} env steps" if latest is not None else "there is no checkpoint"
+    print(f"training failed{f' after {step:,} env steps' if step is not None else ''}; {saved}. "
+          f"Continue with: python train.py --resume {run_dir}", file=sys.stderr)
 
 
 def make_functions(cfg: dict[str, Any], env) -> tuple[Any, Any, int, Any]:

@@ -349,6 +349,36 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path):
     assert seed0[0] == 128 and seed0[-1] == summary["env_steps"]  # none lost before the checkpoint
 
 
+def test_a_crash_in_the_loop_saves_the_state_closes_everything_and_resumes(tmp_path, monkeypatch, capsys):
+    run = tmp_path / "c"
+    closed = []
+    real_add, real_ckpt_close, real_log_close = runner.MetricsLog.add, runner.Checkpoints.close, runner.MetricsLog.close
+
+    def add_then_fail(self, env_steps, *args):
+        if env_steps == 3 * 128:  # the third chunk's report: say the disk filled up
+            raise OSError("No space left on device")
+        return real_add(self, env_steps, *args)
+
+    monkeypatch.setattr(runner.MetricsLog, "add", add_then_fail)
+    monkeypatch.setattr(runner.Checkpoints, "close", lambda self: (closed.append("checkpoints"), real_ckpt_close(self)))
+    monkeypatch.setattr(runner.MetricsLog, "close", lambda self: (closed.append("log"), real_log_close(self)))
+    # Same shapes as `finished_run`, whose programs are in the compilation cache.
+    with pytest.raises(OSError, match="No space"):
+        train.main(SMALL + ["--total-steps", "100000", "--eval-every", "100000", "--checkpoint-every", "100000",
+                            "--seeds", "0", "1", "--logdir", str(tmp_path), "--run-name", "c"])
+    assert _checkpoint_steps(run) == [384]  # no periodic checkpoint was due: the crash saved this one
+    err = capsys.readouterr().err
+    assert "training failed after 384 env steps" in err and f"--resume {run}" in err
+    assert "checkpoints" in closed and "log" in closed  # no orbax threads, no open event file
+    monkeypatch.setattr(runner.MetricsLog, "add", real_add)
+    assert train.main(["--resume", str(run), "--total-steps", "640", "--no-progress"]) == 0
+    summary = json.loads((run / "summary.json").read_text())
+    assert summary["env_steps"] == 640
+    with (run / "metrics.csv").open() as f:
+        seed0 = [int(r["env_steps"]) for r in csv.DictReader(f)][::2]
+    assert seed0 == [128, 256, 512, 640]  # the failed report's row is the only one missing
+
+
 def test_bad_checkpoints_are_clear_errors(finished_run, tmp_path, capsys, monkeypatch):
     run = tmp_path / "copy"
     shutil.copytree(finished_run, run)
