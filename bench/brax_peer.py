@@ -178,27 +178,23 @@ def profile_stop(profile: dict, step: int, args) -> None:
     events = profile_chunk.read_trace_events(profile["trace_dir"])
     shutil.rmtree(profile["trace_dir"], ignore_errors=True)
     env_steps = int(step) - profile["from_step"]
-    batched_steps = max(1, env_steps // args.num_envs)
+    batched_steps = env_steps // args.num_envs
     out = {"algo": f"brax_{args.algo}", "num_envs": args.num_envs, "env_steps_in_window": env_steps,
-           "batched_env_steps_in_window": env_steps // args.num_envs, "device": str(jax.devices()[0].device_kind),
+           "batched_env_steps_in_window": batched_steps, "device": str(jax.devices()[0].device_kind),
            "evaluation": "stand-in env, no physics", **profile_chunk.summarise(events, wall_s, {})}
     # the busiest module is the training epoch's; the stand-in evaluation's kernels are a few per step
     train_name = next((m for m in out["modules"] if m != "?"), "?")
     train_events = [e for e in events if e.get("args", {}).get("hlo_module", "?") == train_name]
     op_names, hlo_file = training_op_names(profile.get("hlo_dump"), train_name)
-    epoch = profile_chunk.summarise(train_events, wall_s, op_names)
-    epoch.update(module=train_name, hlo_file=hlo_file,
-                 kernels_per_batched_step=epoch["kernels"] / batched_steps,
-                 phases_per_batched_step={p: {"kernels": v["kernels"] / batched_steps,
-                                              "kernel_ms": v["kernel_s"] * 1e3 / batched_steps}
-                                          for p, v in epoch["phases"].items()})
+    epoch = dict(profile_chunk.summarise(train_events, wall_s, op_names), module=train_name, hlo_file=hlo_file)
     out["training_epoch"] = epoch
-    out["training_kernels_per_batched_step"] = epoch["kernels_per_batched_step"]
+    per_step = max(1, batched_steps)
+    out["training_kernels_per_batched_step"] = epoch["kernels"] / per_step
     write_json(args.profile_json, out)
-    env = epoch["phases_per_batched_step"].get("env_step", {"kernels": 0, "kernel_ms": 0.0})
+    env = epoch["phases"].get("env_step", {"kernels": 0, "kernel_s": 0.0})
     print(f"  profiled {env_steps:,} env steps: {out['kernels']} kernels, busy {out['busy_s']:.2f} of {wall_s:.2f} s; "
-          f"training epoch {epoch['kernels_per_batched_step']:.0f} kernels per batched step, env_step "
-          f"{env['kernels']:.0f} of them, {env['kernel_ms']:.2f} ms", flush=True)
+          f"training epoch {out['training_kernels_per_batched_step']:.0f} kernels per batched step, env_step "
+          f"{env['kernels'] / per_step:.0f} of them, {env['kernel_s'] * 1e3 / per_step:.2f} ms", flush=True)
 
 
 def hlo_dump_flags(dump_dir: str) -> str:

@@ -68,10 +68,7 @@ def physics_sizes(cfg: dict) -> dict:
     (five substeps in a `lax.scan`, as the env runs them), both batched over cfg's num_envs: how
     much of the chunk's program is physics."""
     import jax.numpy as jnp
-    import mujoco
     from mujoco import mjx
-
-    from retd3_jax import robot
 
     env = envs.make("LaikagoWalk", **cfg["env"])
     wrapped = envs.wrap_for_training(env, env.config.episode_length, cfg["start_states"])
@@ -79,7 +76,7 @@ def physics_sizes(cfg: dict) -> dict:
     state = jax.eval_shape(wrapped.reset, jax.random.split(jax.random.PRNGKey(0), n))
     action = jax.ShapeDtypeStruct((n, env.action_size), jnp.float32)
     env_lines = jax.jit(wrapped.step).lower(state, action).as_text().count("\n")
-    model = mjx.put_model(mujoco.MjModel.from_xml_path(str(robot.SCENE_XML)), impl="jax")
+    model = mjx.put_model(env.mj_model, impl="jax")  # the env's own model, timestep included
     data = jax.eval_shape(jax.vmap(lambda _: mjx.make_data(model)), jnp.arange(n))
 
     def substeps(d):

@@ -696,8 +696,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
             signal.signal(signal.SIGTERM, old_handler)
             bar.close()
         with _timed(seconds, "checkpoint"):
-            if _intact(ts) and checkpoints.latest_step() != env_steps:
-                checkpoints.save(ts, env_steps, {"wall_time": time.time() - t0})
+            save_latest(checkpoints, ts, {"wall_time": time.time() - t0})
             last_checkpoint = checkpoints.latest_step()
             checkpoints.close()
         log.close()
@@ -705,11 +704,10 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
             saved = f"last checkpoint at {last_checkpoint:,} env steps" if last_checkpoint is not None else "no checkpoint yet"
             print(f"stopped at {env_steps:,} env steps; {saved}. Continue with: python train.py --resume {run_dir}")
             return {"stopped": True, "env_steps": env_steps}
-    except BaseException:
+    finally:  # both close once: on the normal way out these are no-ops
         checkpoints.close()
         if log is not None:
             log.close()
-        raise
     mark("training done")
     final = last_evaluation[1] if last_evaluation and last_evaluation[0] == env_steps else None
     startup = None if started is None else launch - started
@@ -723,18 +721,26 @@ def _intact(ts) -> bool:
     return not any(getattr(x, "is_deleted", lambda: False)() for x in jax.tree.leaves(ts))
 
 
+def save_latest(checkpoints: "Checkpoints", ts, host: dict[str, float]) -> int | None:
+    """Save `ts` unless it was lost or is saved already; its env steps, or None if it was lost."""
+    if not _intact(ts):
+        return None
+    step = int(np.asarray(ts.env_steps)[0])
+    if checkpoints.latest_step() != step:
+        checkpoints.save(ts, step, host)
+    return step
+
+
 def save_after_crash(checkpoints: "Checkpoints", ts, host: dict[str, float], run_dir: Path) -> None:
     """On an error in the training loop (an evaluation, the log's disk, a policy export), save the
     state of the last whole chunk, if it survived, so that `--resume` loses nothing; the error
     itself is raised again by the caller. Orbax keeps the previous checkpoint beside it."""
-    step = int(np.asarray(ts.env_steps)[0]) if _intact(ts) else None
     try:
-        if step is not None and checkpoints.latest_step() != step:
-            checkpoints.save(ts, step, host)
+        step = save_latest(checkpoints, ts, host)
+        latest = checkpoints.latest_step()
     except Exception as e:  # the original error matters more; say why nothing newer was saved
         print(f"training failed, and saving its state failed too ({type(e).__name__}: {e})", file=sys.stderr)
-        step = None
-    latest = checkpoints.latest_step()
+        step = latest = None
     saved = f"the last checkpoint is at {latest:,} env steps" if latest is not None else "there is no checkpoint"
     print(f"training failed{f' after {step:,} env steps' if step is not None else ''}; {saved}. "
           f"Continue with: python train.py --resume {run_dir}", file=sys.stderr)
