@@ -32,6 +32,8 @@
 #   ct_cmdbuf_while  the same with XLA's command buffers (CUDA graphs) extended to while loops and
 #                  conditionals, which XLA otherwise runs from the host, one iteration at a time
 #   ct_cmdbuf_off  the same with command buffers off
+#   ours_retd3_overlap  ours_retd3 with --overlap-learning (the updates on a second GPU stream)
+#   ours_prof_overlap   ours_prof with --overlap-learning
 #   ours_prof      bench.profile_chunk: one RE-TD3 chunk under jax.profiler, kernels per phase
 #   brax_prof      bench.brax_peer --algo sac with one training epoch under jax.profiler, the same summary,
 #                  its kernels put in phases through XLA's HLO dump (give it STAGE_LIMIT=420 or so)
@@ -107,6 +109,10 @@ stage ct_default "${CT[@]}" --json "$R/ct_default.json"
 stage ct_cmdbuf_while env XLA_FLAGS=--xla_gpu_enable_command_buffer=FUSION,CUBLAS,CUBLASLT,CUSTOM_CALL,CUDNN,WHILE,CONDITIONAL \
   "${CT[@]}" --json "$R/ct_cmdbuf_while.json"
 stage ct_cmdbuf_off env XLA_FLAGS=--xla_gpu_enable_command_buffer= "${CT[@]}" --json "$R/ct_cmdbuf_off.json"
+stage ours_retd3_overlap "$PY" bench/train_throughput.py --algo retd3 --num-envs 4096 --total-steps 2000000 \
+  --eval-every 1000000 --overlap-learning --json "$R/ours_retd3_overlap.json"
+stage ours_prof_overlap "$PY" -m bench.profile_chunk --algo retd3 --num-envs 4096 --overlap-learning \
+  --json "$R/ours_prof_overlap.json"
 BRAX_SAC=("$PY" -m bench.brax_peer --algo sac --num-envs 4096 --batch-size 4096 --updates-per-step 16)  # issue 6's matched settings
 stage brax_sac "${BRAX_SAC[@]}" --total-steps 5e6 --num-evals 10 --json "$R/brax_sac.json"
 for algo in retd3 td3 sac; do

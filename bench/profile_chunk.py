@@ -156,11 +156,13 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--num-envs", type=int, default=4096)
     p.add_argument("--buffer-size", type=int, default=None, help="smaller for toy runs")
     p.add_argument("--steps-per-chunk", type=int, default=None, help="default: the preset's")
+    p.add_argument("--overlap-learning", action="store_true", help="train.py --overlap-learning")
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
     if args.num_envs < 1:
         p.error("--num-envs must be positive")
-    overrides = dict(algo=args.algo, num_envs=args.num_envs, seeds=[0], progress=False)
+    overrides = dict(algo=args.algo, num_envs=args.num_envs, seeds=[0], progress=False,
+                     overlap_learning=args.overlap_learning)
     if args.buffer_size:
         overrides["buffer_size"] = args.buffer_size
     if args.steps_per_chunk:
@@ -169,7 +171,7 @@ def main(argv: list[str] | None = None) -> dict:
     init, chunk, per_chunk, _ = runner.make_functions(cfg, envs.make("LaikagoWalk", **cfg["env"]))
     keys, _ = runner.seed_keys(cfg["seeds"])
     ts = init(keys)
-    compiled = chunk.lower(ts).compile()
+    compiled = chunk.lower(ts).compile(runner.chunk_compiler_options(cfg, None))
     op_names = hlo_op_names(compiled.as_text())
     chunks_before = 1 + -(-max(cfg["learning_starts"], cfg["batch_size"]) // per_chunk)
     for _ in range(chunks_before):  # warm up, and fill the buffer until every step learns
@@ -184,7 +186,7 @@ def main(argv: list[str] | None = None) -> dict:
         events = read_trace_events(trace_dir)
     out = {"algo": cfg["algo"], "num_envs": cfg["num_envs"], "batch_size": cfg["batch_size"],
            "updates_per_step": cfg["updates_per_step"], "steps_per_chunk": per_chunk // cfg["num_envs"],
-           "updates_in_chunk": float(metrics["updates"][0]),
+           "updates_in_chunk": float(metrics["updates"][0]), "overlap_learning": cfg["overlap_learning"],
            "device": str(jax.devices()[0].device_kind), "jax": jax.__version__, **summarise(events, wall_s, op_names)}
     out["kernels_per_batched_step"] = out["kernels"] / out["steps_per_chunk"]
     print(f"{out['algo']} {out['num_envs']} envs: chunk {wall_s * 1e3:.1f} ms, {out['kernels']} kernels, "

@@ -42,6 +42,8 @@ def single(args) -> dict:
         overrides["env"] = {"episode_length": args.episode_length}
     if args.hidden:
         overrides["hidden"] = args.hidden
+    if args.overlap_learning:
+        overrides["overlap_learning"] = True
     cfg = runner.resolve_config(overrides)
     run_dir = Path(tempfile.mkdtemp()) / "run"
     start = time.time()
@@ -67,6 +69,7 @@ def single(args) -> dict:
         "walking_at_wall_s": float(walking[0]["wall_time"]) if walking else None,
         "peak_device_memory_gb": stats.get("peak_bytes_in_use", 0) / 2**30 if stats else None,
         "device": str(jax.devices()[0].device_kind), "jax": jax.__version__, "fast_compile": args.fast_compile,
+        "overlap_learning": cfg["overlap_learning"],
         "eval_curve": [(int(r["env_steps"]), float(r["eval_return"]), float(r["wall_time"]))
                        for r in seed0 if r.get("eval_return") not in ("", None)],
     }
@@ -86,6 +89,7 @@ def main() -> None:
     p.add_argument("--episode-length", type=int, default=None, help="shorter episodes for toy runs")
     p.add_argument("--hidden", type=int, nargs="+", default=None)
     p.add_argument("--fast-compile", action="store_true", help="train.py --fast-compile")
+    p.add_argument("--overlap-learning", action="store_true", help="train.py --overlap-learning")
     p.add_argument("--json", default=None)
     p.add_argument("--single", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -135,6 +139,8 @@ def _child_argv(n: int, args) -> list[str]:
         cmd += ["--hidden", *map(str, args.hidden)]
     if args.fast_compile:
         cmd += ["--fast-compile"]
+    if args.overlap_learning:
+        cmd += ["--overlap-learning"]
     return cmd
 
 

@@ -38,7 +38,7 @@ import numpy as np
 
 from retd3_jax import envs, figures, policy_file
 from retd3_jax.agents.off_policy import ALGORITHMS, AgentConfig
-from retd3_jax.training import TrainConfig, make_multi_seed, make_multi_seed_evaluate
+from retd3_jax.training import STREAM_COMPILER_OPTIONS, TrainConfig, make_multi_seed, make_multi_seed_evaluate
 from retd3_jax.agents.ppo import PPOConfig
 from retd3_jax.ppo_training import PPOTrainConfig, make_ppo_multi_seed
 
@@ -46,7 +46,7 @@ CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
 PRESETS = ("parallel", "paper")
 # A resumed run may change only how long it goes on and how often it reports.
-RESUMABLE_CHANGES = ("total_steps", "eval_every", "checkpoint_every", "progress", "snapshots")
+RESUMABLE_CHANGES = ("total_steps", "eval_every", "checkpoint_every", "progress", "snapshots", "overlap_learning")
 SNAPSHOT_DIR = "snapshots"
 SNAPSHOT_PATTERN = "policy_seed{seed}_{env_steps:010d}.npz"
 # PPO's own hyperparameters (config keys ppo_<name>); lr, gamma and hidden are shared with the others.
@@ -80,7 +80,7 @@ def defaults() -> dict[str, Any]:
         hidden=list(a.hidden), actor_lr=a.actor_lr, critic_lr=a.critic_lr, gamma=a.gamma, tau=a.tau,
         policy_delay=a.policy_delay, exploration_noise=a.exploration_noise, target_noise=a.target_noise,
         target_noise_clip=a.target_noise_clip, alpha=a.alpha, auto_alpha=a.auto_alpha, env={},
-        start_states=envs.DEFAULT_START_STATES, progress=True, snapshots=False, **{f"ppo_{k}": getattr(PPOConfig(), k) for k in PPO_KEYS},
+        start_states=envs.DEFAULT_START_STATES, overlap_learning=False, progress=True, snapshots=False, **{f"ppo_{k}": getattr(PPOConfig(), k) for k in PPO_KEYS},
     )
 
 
@@ -167,6 +167,8 @@ def validate(cfg: dict[str, Any]) -> None:
         raise ValueError(f"{flag('seeds')} must be distinct integers, got {cfg['seeds']}")
     if not cfg["hidden"] or min(cfg["hidden"]) <= 0:
         raise ValueError(f"{flag('hidden')} sizes must be positive, got {cfg['hidden']}")
+    if cfg["algo"] == "ppo" and cfg.get("overlap_learning"):
+        raise ValueError(f"{flag('overlap_learning')} is for the off-policy algorithms; ppo learns from its own rollouts")
     if cfg["algo"] == "ppo":
         for name in ("ppo_unroll_length", "ppo_num_minibatches", "ppo_update_epochs"):
             if not isinstance(cfg[name], int) or cfg[name] <= 0:
@@ -225,7 +227,8 @@ def train_config(cfg: dict[str, Any]) -> TrainConfig:
         hidden=tuple(cfg["hidden"]), alpha=cfg["alpha"], auto_alpha=cfg["auto_alpha"],
     )
     return TrainConfig(agent=agent, num_envs=cfg["num_envs"], learning_starts=cfg["learning_starts"],
-                       updates_per_step=cfg["updates_per_step"], steps_per_chunk=cfg["steps_per_chunk"])
+                       updates_per_step=cfg["updates_per_step"], steps_per_chunk=cfg["steps_per_chunk"],
+                       overlap_learning=bool(cfg.get("overlap_learning", False)))
 
 
 def leaf_differences(saved: dict[str, Any], asked: dict[str, Any], prefix: str = "") -> list[str]:
@@ -532,6 +535,14 @@ FAST_COMPILE_OPTIONS = {"xla_gpu_enable_triton_gemm": False}
 FAST_COMPILE_SIDE_OPTIONS = {**FAST_COMPILE_OPTIONS, "xla_gpu_autotune_level": 0}
 
 
+def chunk_compiler_options(cfg: dict[str, Any], options: dict[str, Any] | None) -> dict[str, Any] | None:
+    """The training chunk's XLA options: `options`, and the second GPU stream where learning
+    overlaps the env step."""
+    if cfg.get("overlap_learning"):
+        return {**(options or {}), **STREAM_COMPILER_OPTIONS}
+    return options
+
+
 def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: bool = False,
         started: float | None = None) -> dict[str, Any]:
     """Train (or continue) the run in `run_dir`; returns the summary.
@@ -629,7 +640,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
             opened_log = pool.submit(open_log)
             evaluate = pool.submit(compile_evaluate)
             pool.submit(figures.pyplot)  # for the reward curve at the end, imported while XLA compiles
-            train_chunk = lowered_chunk.compile(options)
+            train_chunk = lowered_chunk.compile(chunk_compiler_options(cfg, options))
             mark("chunk compiled")
         pool.shutdown(wait=False)
         print(f"compiled the training chunk in {seconds['compile']:.1f} s{' (--fast-compile)' if fast_compile else ''} "

@@ -36,6 +36,8 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 from flax import struct
+from jax._src import config as jax_config
+from jax.experimental import compute_on as _compute_on
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
@@ -54,6 +56,10 @@ class TrainConfig:
     learning_starts: int = 10_000
     updates_per_step: int = 1  # gradient updates per batched env step (i.e. per num_envs transitions)
     steps_per_chunk: int = 100  # batched env steps per train_chunk call
+    # Learn beside the env step instead of after it: a step's updates sample the buffer as it was
+    # before the step's own transitions went in, so that on a GPU they can run on a second stream
+    # while the env steps (`learn_beside_env`; compile with STREAM_COMPILER_OPTIONS).
+    overlap_learning: bool = False
 
     def __post_init__(self):
         for name in ("num_envs", "updates_per_step", "steps_per_chunk"):
@@ -72,6 +78,33 @@ class TrainState:
     env_state: State
     env_steps: jax.Array  # int32 transitions collected over all envs (overflows past 2**31)
     rng: jax.Array
+
+
+# XLA runs a `compute_on("gpu_stream:N")` computation on its own CUDA stream only with this option;
+# without it (and on the CPU) the computation runs in line, the same numbers.
+# jax 0.10 calls the function form compute_on2; from 0.11 it is compute_on itself.
+compute_on_stream = getattr(_compute_on, "compute_on2", None) or _compute_on.compute_on
+STREAM_COMPILER_OPTIONS = {"xla_gpu_experimental_stream_annotation": True}
+LEARN_STREAM = "gpu_stream:1"
+
+
+
+def _unannotated_inside(fn: Callable) -> Callable:
+    """`fn`, traced as if outside `compute_on`: only the call around it carries the stream.
+
+    jax's compute_on puts the annotation on every operation inside as well, the calls of nested
+    jitted functions (jnp.where's, optax's) among them, and XLA (jax 0.11.2) then refuses the
+    module: an annotated call inside an annotated call has no stream of its own.
+    """
+
+    def traced(*args):
+        outer = jax_config.compute_on_context_manager.swap_local(None)
+        try:
+            return fn(*args)
+        finally:
+            jax_config.compute_on_context_manager.set_local(outer)
+
+    return traced
 
 
 LEARN_SUMS = ("updates", "actor_updates", "critic_loss", "actor_loss", "q_mean", "target_mean", "alpha")
@@ -148,6 +181,17 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
     def no_learning(agent: AgentState, buffer: ReplayBuffer, key: jax.Array):
         return agent, {k: jnp.zeros((), jnp.float32) for k in LEARN_SUMS}
 
+    def learn_beside_env(agent: AgentState, buffer: ReplayBuffer, key: jax.Array, ready: jax.Array):
+        # Gated by a select, not a lax.cond: a cond would stop the host until the second stream had
+        # caught up, before it could launch the env step on the first.
+        def gated(agent, buffer, key, ready):
+            learned, sums = learn(agent, buffer, key)
+            return (jax.tree.map(lambda new, old: jnp.where(ready, new, old), learned, agent),
+                    jax.tree.map(lambda s: jnp.where(ready, s, 0.0), sums))
+
+        return compute_on_stream(_unannotated_inside(gated), compute_type=LEARN_STREAM,
+                                 out_memory_spaces=jax.memory.Space.Device)(agent, buffer, key, ready)
+
     def iteration(ts: TrainState, _):
         rng, noise_key, uniform_key, learn_key = jax.random.split(ts.rng, 4)
         noise_key, uniform_key, learn_key = device_keys(noise_key, uniform_key, learn_key)
@@ -158,6 +202,12 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
             uniform = jax.random.uniform(uniform_key, policy_action.shape, policy_action.dtype, -1.0, 1.0)
             action = jnp.where(ts.env_steps < config.learning_starts, uniform, policy_action)
 
+        if config.overlap_learning:
+            # The buffer-size test matters after resuming from a checkpoint saved without the
+            # buffer: learning pauses until the buffer holds learn_from transitions again.
+            ready = (ts.env_steps >= learn_from) & (ts.buffer.size >= local_learn_from)
+            with jax.named_scope("learn"):
+                agent, learn_sums = learn_beside_env(ts.agent, ts.buffer, learn_key, ready)
         with jax.named_scope("env_step"):
             env_state = env.step(ts.env_state, action)
         with jax.named_scope("replay_insert"):
@@ -173,11 +223,10 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
             )
         env_steps = ts.env_steps + config.num_envs
 
-        # The buffer-size test matters after resuming from a checkpoint saved without the buffer:
-        # learning pauses until the buffer holds learn_from transitions again.
-        ready = (env_steps >= learn_from) & (buffer.size >= local_learn_from)
-        with jax.named_scope("learn"):
-            agent, learn_sums = jax.lax.cond(ready, learn, no_learning, ts.agent, buffer, learn_key)
+        if not config.overlap_learning:
+            ready = (env_steps >= learn_from) & (buffer.size >= local_learn_from)
+            with jax.named_scope("learn"):
+                agent, learn_sums = jax.lax.cond(ready, learn, no_learning, ts.agent, buffer, learn_key)
 
         # Sums and counts, not means, so the chunk averages are exact. Brax's episode_metrics
         # hold each episode's running sums; where episode_done they are that episode's totals.

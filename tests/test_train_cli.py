@@ -50,6 +50,7 @@ SMALL = [
         (["--critic-lr", "0"], "--critic-lr"),
         (["--alpha", "-1"], "--alpha"),
         (["--start-states", "random"], "--start-states"),
+        (["--algo", "ppo", "--overlap-learning"], "--overlap-learning"),
     ],
 )
 def test_bad_flags_are_refused_naming_the_flag(argv, message, capsys, tmp_path):
@@ -169,7 +170,8 @@ def test_a_run_writes_every_artefact(finished_run):
 @pytest.mark.parametrize("algo, columns", [("sac", ["alpha"]), ("ddpg", []),
                                            ("ppo", ["entropy", "approx_kl", "policy_std"])])
 def test_every_baseline_trains_end_to_end_through_train_py(algo, columns, tmp_path, capsys, monkeypatch):
-    fast = ["--fast-compile"] if algo == "ddpg" else []  # its compiler options reach XLA (CPU ignores them)
+    # Their compiler options reach XLA (the CPU ignores them); --overlap-learning adds the stream's.
+    fast = ["--fast-compile", "--overlap-learning"] if algo == "ddpg" else []
     options_used = []
     compile_lowered = jax.stages.Lowered.compile
 
@@ -183,7 +185,8 @@ def test_every_baseline_trains_end_to_end_through_train_py(algo, columns, tmp_pa
     assert rc == 0
     assert ("(--fast-compile)" in capsys.readouterr().out) == bool(fast)
     # init, the training chunk and the evaluation; with --fast-compile only the chunk keeps autotuning
-    expected = ([runner.FAST_COMPILE_OPTIONS] + 2 * [runner.FAST_COMPILE_SIDE_OPTIONS]) if fast else 3 * [None]
+    chunk_options = {**runner.FAST_COMPILE_OPTIONS, **runner.STREAM_COMPILER_OPTIONS}
+    expected = ([chunk_options] + 2 * [runner.FAST_COMPILE_SIDE_OPTIONS]) if fast else 3 * [None]
     assert sorted(map(str, options_used)) == sorted(map(str, expected))
     run = tmp_path / algo
     with (run / "metrics.csv").open() as f:
@@ -191,6 +194,7 @@ def test_every_baseline_trains_end_to_end_through_train_py(algo, columns, tmp_pa
     for column in ["critic_loss", "actor_loss", "q_mean", "episode_return", "eval_return", *columns]:
         assert column in rows[0], column
     assert all(np.isfinite(float(r["critic_loss"])) for r in rows if r["critic_loss"] not in ("", "nan"))
+    assert json.loads((run / "config.json").read_text())["overlap_learning"] == bool(fast)
     summary = json.loads((run / "summary.json").read_text())
     assert summary["algo"] == algo and summary["env_steps"] >= 512 and np.isfinite(summary["eval_return"])
     policy = policy_file.load(run)

@@ -9,8 +9,10 @@ from toy_envs import TOY_NUM_CHUNKS as NUM_CHUNKS
 from toy_envs import TOY_NUM_EVAL as NUM_EVAL
 from toy_envs import count_primitive, toy_point_mass, toy_train_config
 
-from retd3_jax.agents import AgentConfig
+from retd3_jax.agents import AgentConfig, replay
+from retd3_jax.agents.off_policy import update_many
 from retd3_jax.training import (
+    STREAM_COMPILER_OPTIONS,
     TrainConfig,
     evaluate,
     make_evaluate,
@@ -152,6 +154,48 @@ def test_learning_pauses_until_the_buffer_refills_after_a_resume_without_it(run)
     assert 0 < idle < CONFIG.steps_per_chunk
     assert int(ts.agent.step) - updates_before == (CONFIG.steps_per_chunk - idle) * CONFIG.updates_per_step
     assert int(ts.buffer.size) == CONFIG.steps_per_chunk * CONFIG.num_envs
+
+
+def test_overlapped_learning_trains_from_the_buffer_as_it_was_before_the_step(run):
+    """overlap_learning: a step's updates sample the buffer before the step's transitions go in (so
+    that on a GPU they can run beside the env step), learning starts one step later, it still
+    learns, and the only stream-annotated operation is the call around the updates."""
+    config = dataclasses.replace(CONFIG, overlap_learning=True)
+    init, train_chunk = make_train_fns(POINT_MASS, config)
+    ts = init(jax.random.PRNGKey(0))
+    lowered = train_chunk.lower(ts)
+    annotated = [line for line in lowered.as_text().splitlines() if "_xla_stream_annotation" in line]
+    assert len(annotated) == 1 and "call @compute_on" in annotated[0]
+    compiled = lowered.compile(STREAM_COMPILER_OPTIONS)  # accepted where there is no GPU, and ignored
+    history = []
+    for _ in range(NUM_CHUNKS):
+        ts, m = compiled(ts)
+        history.append(jax.device_get(m))
+    plain = run["history"]
+    assert int(history[0]["updates"]) == int(plain[0]["updates"]) - CONFIG.updates_per_step
+    assert [int(m["updates"]) for m in history[1:]] == [int(m["updates"]) for m in plain[1:]]
+    key = jax.random.PRNGKey(123)
+    before = evaluate(BASE_ENV, run["initial_agent"].actor_params, key, NUM_EVAL, EPISODE_LENGTH)
+    after = evaluate(POINT_MASS, ts.agent.actor_params, key, NUM_EVAL, EPISODE_LENGTH)
+    assert float(after.returns.mean()) > float(before.returns.mean()) + 4.0, (before.returns, after.returns)
+
+    # One step from the plain run's trained state, against the same updates done by hand.
+    one_step = jax.jit(make_pure_train_fns(POINT_MASS, dataclasses.replace(config, steps_per_chunk=1))[1])
+    start = jax.tree.map(jnp.copy, run["ts"])
+    stepped, _ = one_step(jax.tree.map(jnp.copy, start))
+    learn_key = jax.random.split(start.rng, 4)[3]  # the iteration's split: rng, noise, uniform, learn
+
+    def updated_from(buffer):
+        keys = jax.random.split(learn_key, CONFIG.updates_per_step)
+        batches = jax.vmap(lambda k: replay.sample(buffer, k, CONFIG.agent.batch_size))(keys)
+        return update_many(start.agent, batches)[0].critic_params
+
+    assert int(stepped.buffer.size) == int(start.buffer.size) + CONFIG.num_envs
+    got = jax.tree.leaves(stepped.agent.critic_params)
+    for g, want in zip(got, jax.tree.leaves(updated_from(start.buffer))):
+        np.testing.assert_allclose(g, want, rtol=1e-5, atol=1e-6)
+    after_insert = jax.tree.leaves(updated_from(stepped.buffer))  # what the plain loop would learn from
+    assert max(float(np.max(np.abs(g - w))) for g, w in zip(got, after_insert)) > 1e-4
 
 
 def test_multi_seed_vmapped_run_matches_single_seed(run):
