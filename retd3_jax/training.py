@@ -1,7 +1,9 @@
 """Massively parallel off-policy training: the whole loop is one jitted `lax.scan`.
 
 One iteration: act in all B envs, step them, insert the B transitions into the
-replay buffer, then run `updates_per_step` gradient updates. `train_chunk`
+replay buffer, then run `updates_per_step` gradient updates (with `overlap_learning`, the
+updates read the buffer as it was before the step, so that on a GPU they run beside the env step
+on a second stream). `train_chunk`
 scans `steps_per_chunk` iterations and returns chunk metrics; the host only
 logs between chunks. Everything is a pytree, so seeds are one `jax.vmap` away
 and devices one `jax.shard_map` away (both in `make_multi_seed`, the shard_map
@@ -86,7 +88,6 @@ class TrainState:
 compute_on_stream = getattr(_compute_on, "compute_on2", None) or _compute_on.compute_on
 STREAM_COMPILER_OPTIONS = {"xla_gpu_experimental_stream_annotation": True}
 LEARN_STREAM = "gpu_stream:1"
-
 
 
 def _unannotated_inside(fn: Callable) -> Callable:
@@ -223,7 +224,7 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
             )
         env_steps = ts.env_steps + config.num_envs
 
-        if not config.overlap_learning:
+        if not config.overlap_learning:  # the same test as above, after the step's insert
             ready = (env_steps >= learn_from) & (buffer.size >= local_learn_from)
             with jax.named_scope("learn"):
                 agent, learn_sums = jax.lax.cond(ready, learn, no_learning, ts.agent, buffer, learn_key)
