@@ -114,6 +114,18 @@ def other_after(events: list[dict], phases: list[str]) -> dict[str, int]:
     return dict(counts)
 
 
+def by_stream(events: list[dict], phases: list[str]) -> dict[str, dict]:
+    """{stream: kernels, kernel time (s) and kernels per phase}, the trace's thread of each device
+    event being its stream: with --overlap-learning the learner's phases should have one of their own."""
+    streams = collections.defaultdict(lambda: {"kernels": 0, "kernel_s": 0.0, "phases": collections.Counter()})
+    for e, phase in zip(events, phases):
+        s = streams[str(e.get("tid", "?"))]
+        s["kernels"] += 1
+        s["kernel_s"] += e["dur"] / 1e6
+        s["phases"][phase] += 1
+    return {k: {**v, "phases": dict(v["phases"].most_common())} for k, v in sorted(streams.items())}
+
+
 def summarise(events: list[dict], wall_s: float, op_names: dict[str, str], top: int = 25) -> dict:
     by_phase = collections.defaultdict(lambda: [0.0, 0])
     by_name = collections.defaultdict(lambda: [0.0, 0, ""])
@@ -139,6 +151,9 @@ def summarise(events: list[dict], wall_s: float, op_names: dict[str, str], top: 
         "kernels": len(events),
         "busy_s": busy_s,
         "busy_fraction": busy_s / wall_s if wall_s else None,
+        # Kernel time beyond the busy time: kernels that ran while another was running (streams).
+        "concurrent_s": max(kernel_s - busy_s, 0.0),
+        "streams": by_stream(events, event_phases),
         "phases": {p: {"kernel_s": t / 1e6, "kernels": n, "share": t / 1e6 / kernel_s if kernel_s else None,
                        "idle_before_s": idle.get(p, 0.0) / 1e6}
                    for p, (t, n) in sorted(by_phase.items(), key=lambda kv: -kv[1][0])},
@@ -190,7 +205,8 @@ def main(argv: list[str] | None = None) -> dict:
            "device": str(jax.devices()[0].device_kind), "jax": jax.__version__, **summarise(events, wall_s, op_names)}
     out["kernels_per_batched_step"] = out["kernels"] / out["steps_per_chunk"]
     print(f"{out['algo']} {out['num_envs']} envs: chunk {wall_s * 1e3:.1f} ms, {out['kernels']} kernels, "
-          f"busy {out['busy_s'] * 1e3:.1f} ms")
+          f"busy {out['busy_s'] * 1e3:.1f} ms, {out['concurrent_s'] * 1e3:.1f} ms of it two kernels at once, "
+          f"{len(out['streams'])} streams")
     for phase, v in out["phases"].items():
         print(f"  {phase:>14}: {v['kernel_s'] * 1e3:9.2f} ms in {v['kernels']:6d} kernels, "
               f"{v['idle_before_s'] * 1e3:8.2f} ms idle before them")

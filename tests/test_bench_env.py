@@ -295,7 +295,7 @@ def test_profile_chunk_puts_kernels_in_their_named_phases_toy_cpu(tmp_path):
 
 
 def test_profile_phase_of_a_kernel_comes_from_its_hlo_name_stack():
-    from bench.profile_chunk import busy_time, hlo_op_names, idle_before, other_after, phase_of
+    from bench.profile_chunk import busy_time, by_stream, hlo_op_names, idle_before, other_after, phase_of, summarise
 
     hlo = ('  %loop_fusion.3 = f32[4]{0} fusion(f32[4]{0} %p), kind=kLoop, calls=%f, '
            'metadata={op_name="jit(multi_chunk)/while/body/learn/critic_update/add"}\n'
@@ -311,6 +311,15 @@ def test_profile_phase_of_a_kernel_comes_from_its_hlo_name_stack():
     assert idle_before(timeline, ["a", "a", "b", "b"]) == {"b": 8, "a": 9}
     # unnamed kernels are placed after the named one before them: 0 "a", 5 other, 20 "b", 30 other
     assert other_after(timeline, ["other", "a", "other", "b"]) == {"a": 1, "b": 1}
+    # two streams: the learner's kernel [5, 12] runs beside the env's [0, 10] for 5 us
+    streams = [{"ts": 0, "dur": 10, "tid": 7, "name": "env"}, {"ts": 5, "dur": 7, "tid": 9, "name": "learn"},
+               {"ts": 20, "dur": 1, "tid": 7, "name": "env"}]
+    per_stream = by_stream(streams, ["env_step", "learn", "env_step"])
+    assert {k: (v["kernels"], v["phases"]) for k, v in per_stream.items()} == {
+        "7": (2, {"env_step": 2}), "9": (1, {"learn": 1})}
+    assert per_stream["7"]["kernel_s"] == pytest.approx(11e-6) and per_stream["9"]["kernel_s"] == pytest.approx(7e-6)
+    summary = summarise(streams, 30e-6, {})
+    assert summary["busy_s"] == pytest.approx(13e-6) and summary["concurrent_s"] == pytest.approx(5e-6)
 
 
 def test_launch_overhead_times_both_orders_in_fresh_processes(tmp_path):
