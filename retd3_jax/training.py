@@ -38,8 +38,6 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 from flax import struct
-from jax._src import config as jax_config
-from jax.experimental import compute_on as _compute_on
 from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
@@ -84,19 +82,25 @@ class TrainState:
 
 # XLA runs a `compute_on("gpu_stream:N")` computation on its own CUDA stream only with this option;
 # without it (and on the CPU) the computation runs in line, the same numbers.
-# jax 0.10 calls the function form compute_on2; from 0.11 it is compute_on itself.
-compute_on_stream = getattr(_compute_on, "compute_on2", None) or _compute_on.compute_on
 STREAM_COMPILER_OPTIONS = {"xla_gpu_experimental_stream_annotation": True}
 LEARN_STREAM = "gpu_stream:1"
 
 
-def _unannotated_inside(fn: Callable) -> Callable:
-    """`fn`, traced as if outside `compute_on`: only the call around it carries the stream.
+def on_stream(fn: Callable, stream: str) -> Callable:
+    """`fn` as one call that XLA runs on `stream` (with STREAM_COMPILER_OPTIONS), beside whatever
+    does not depend on it.
 
-    jax's compute_on puts the annotation on every operation inside as well, the calls of nested
-    jitted functions (jnp.where's, optax's) among them, and XLA (jax 0.11.2) then refuses the
-    module: an annotated call inside an annotated call has no stream of its own.
+    Only the call carries the annotation: jax's compute_on also puts it on every operation inside,
+    the calls of nested jitted functions (jnp.where's, optax's) among them, and XLA (jax 0.11.2)
+    then refuses the module, an annotated call inside an annotated call having no stream of its
+    own. So `fn` is traced as if outside compute_on. Imported here, not at the top: the API is
+    experimental (jax 0.10 names the function form compute_on2, 0.11 compute_on), and only
+    overlap_learning needs it.
     """
+    from jax._src import config as jax_config
+    from jax.experimental import compute_on as compute_on_module
+
+    compute_on = getattr(compute_on_module, "compute_on2", None) or compute_on_module.compute_on
 
     def traced(*args):
         outer = jax_config.compute_on_context_manager.swap_local(None)
@@ -105,7 +109,7 @@ def _unannotated_inside(fn: Callable) -> Callable:
         finally:
             jax_config.compute_on_context_manager.set_local(outer)
 
-    return traced
+    return compute_on(traced, compute_type=stream, out_memory_spaces=jax.memory.Space.Device)
 
 
 LEARN_SUMS = ("updates", "actor_updates", "critic_loss", "actor_loss", "q_mean", "target_mean", "alpha")
@@ -190,8 +194,7 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
             return (jax.tree.map(lambda new, old: jnp.where(ready, new, old), learned, agent),
                     jax.tree.map(lambda s: jnp.where(ready, s, 0.0), sums))
 
-        return compute_on_stream(_unannotated_inside(gated), compute_type=LEARN_STREAM,
-                                 out_memory_spaces=jax.memory.Space.Device)(agent, buffer, key, ready)
+        return on_stream(gated, LEARN_STREAM)(agent, buffer, key, ready)
 
     def iteration(ts: TrainState, _):
         rng, noise_key, uniform_key, learn_key = jax.random.split(ts.rng, 4)
