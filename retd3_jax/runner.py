@@ -45,7 +45,8 @@ from retd3_jax.ppo_training import PPOTrainConfig, make_ppo_multi_seed
 CONFIG_FILE = "config.json"
 METRICS_FILE = "metrics.csv"
 PRESETS = ("parallel", "paper")
-# A resumed run may change only how long it goes on and how often it reports.
+# A resumed run may change only how long it goes on, how often it reports, and whether its updates
+# overlap the env step (no saved state depends on that).
 RESUMABLE_CHANGES = ("total_steps", "eval_every", "checkpoint_every", "progress", "snapshots", "overlap_learning")
 SNAPSHOT_DIR = "snapshots"
 SNAPSHOT_PATTERN = "policy_seed{seed}_{env_steps:010d}.npz"
