@@ -129,10 +129,11 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--fast-compile", action="store_true",
                    help="compile faster on a GPU and train about 7%% slower: no Triton GEMM autotuning, and no "
                         "autotuning at all for init and the evaluation; for short runs (docs/benchmarks.md)")
-    p.add_argument("--overlap-learning", action="store_true", default=None,
+    p.add_argument("--overlap-learning", action=argparse.BooleanOptionalAction, default=None,
                    help="experimental, off-policy algorithms: run each step's gradient updates beside the env step, "
                         "on a second GPU stream, from the buffer as it was before the step; tested on the CPU only, "
-                        "not yet timed on a GPU (docs/benchmarks.md, \"Learning beside the env step\")")
+                        "not yet timed on a GPU (docs/benchmarks.md, \"Learning beside the env step\"); a resume keeps the "
+                        "run's setting unless given either form")
     p.add_argument("--no-progress", dest="progress", action="store_false", default=None, help="no progress bar")
     return p
 

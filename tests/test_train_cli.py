@@ -265,6 +265,16 @@ def test_learning_sweep_tabulates_the_runs_evaluations(finished_run, tmp_path):
     assert sorted(r["name"] for r in result) == ["algo", "envs"]
 
 
+def test_overlap_learning_is_a_setting_a_resume_may_change(finished_run):
+    assert json.loads((finished_run / "config.json").read_text())["overlap_learning"] is False
+    assert runner.load_run_config(finished_run, {"overlap_learning": None})["overlap_learning"] is False
+    assert runner.load_run_config(finished_run, {"overlap_learning": True})["overlap_learning"] is True
+    assert train.parser().parse_args(["--no-overlap-learning"]).overlap_learning is False
+    assert train.parser().parse_args([]).overlap_learning is None  # the saved or default setting
+    with pytest.raises(runner.RunError, match="--num-envs"):
+        runner.load_run_config(finished_run, {"num_envs": 16})
+
+
 def test_an_existing_run_is_not_overwritten(finished_run, capsys):
     with pytest.raises(runner.RunError, match="already holds a run"):
         runner.run(runner.resolve_config({}), finished_run)
