@@ -168,7 +168,7 @@ def validate(cfg: dict[str, Any]) -> None:
         raise ValueError(f"{flag('seeds')} must be distinct integers, got {cfg['seeds']}")
     if not cfg["hidden"] or min(cfg["hidden"]) <= 0:
         raise ValueError(f"{flag('hidden')} sizes must be positive, got {cfg['hidden']}")
-    if cfg["algo"] == "ppo" and cfg.get("overlap_learning"):
+    if cfg["algo"] == "ppo" and cfg["overlap_learning"]:
         raise ValueError(f"{flag('overlap_learning')} is for the off-policy algorithms; ppo learns from its own rollouts")
     if cfg["algo"] == "ppo":
         for name in ("ppo_unroll_length", "ppo_num_minibatches", "ppo_update_epochs"):
@@ -229,7 +229,7 @@ def train_config(cfg: dict[str, Any]) -> TrainConfig:
     )
     return TrainConfig(agent=agent, num_envs=cfg["num_envs"], learning_starts=cfg["learning_starts"],
                        updates_per_step=cfg["updates_per_step"], steps_per_chunk=cfg["steps_per_chunk"],
-                       overlap_learning=bool(cfg.get("overlap_learning", False)))
+                       overlap_learning=cfg["overlap_learning"])
 
 
 def leaf_differences(saved: dict[str, Any], asked: dict[str, Any], prefix: str = "") -> list[str]:
@@ -272,6 +272,7 @@ def load_run_config(run_dir: Path, overrides: dict[str, Any]) -> dict[str, Any]:
         raise RunError(f"--resume {run_dir}: {CONFIG_FILE} is corrupt ({e})") from e
     # Runs saved before the env config was stored whole hold only its overrides.
     saved["env"] = envs.resolved_config(**saved.get("env", {}))
+    saved.setdefault("overlap_learning", False)  # runs saved before the setting existed learned after the step
     # Runs saved before the choice existed trained with fixed starts, except those of 2026-12-20
     # (fresh), whose checkpoints resume only with --start-states fresh: either may be asked for.
     if "start_states" not in saved:
@@ -539,7 +540,7 @@ FAST_COMPILE_SIDE_OPTIONS = {**FAST_COMPILE_OPTIONS, "xla_gpu_autotune_level": 0
 def chunk_compiler_options(cfg: dict[str, Any], options: dict[str, Any] | None) -> dict[str, Any] | None:
     """The training chunk's XLA options: `options`, and the second GPU stream where learning
     overlaps the env step."""
-    if cfg.get("overlap_learning"):
+    if cfg["overlap_learning"]:
         return {**(options or {}), **STREAM_COMPILER_OPTIONS}
     return options
 
