@@ -131,8 +131,9 @@ def parser() -> argparse.ArgumentParser:
                         "autotuning at all for init and the evaluation; for short runs (docs/benchmarks.md)")
     p.add_argument("--overlap-learning", action=argparse.BooleanOptionalAction, default=None,
                    help="experimental, off-policy algorithms: run each step's gradient updates beside the env step, "
-                        "on a second GPU stream, from the buffer as it was before the step; tested on the CPU only, "
-                        "not yet timed on a GPU (docs/benchmarks.md, \"Learning beside the env step\"); a resume keeps the "
+                        "on a second GPU stream, from the buffer as it was before the step; needs --updates-per-step "
+                        "to be a multiple of --policy-delay; no faster yet: XLA (jax 0.11.2) still runs the two streams "
+                        "one after the other (docs/benchmarks.md, \"Learning beside the env step\"); a resume keeps the "
                         "run's setting unless given either form")
     p.add_argument("--no-progress", dest="progress", action="store_false", default=None, help="no progress bar")
     return p

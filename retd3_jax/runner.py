@@ -170,6 +170,9 @@ def validate(cfg: dict[str, Any]) -> None:
         raise ValueError(f"{flag('hidden')} sizes must be positive, got {cfg['hidden']}")
     if cfg["algo"] == "ppo" and cfg["overlap_learning"]:
         raise ValueError(f"{flag('overlap_learning')} is for the off-policy algorithms; ppo learns from its own rollouts")
+    if cfg["overlap_learning"] and cfg["updates_per_step"] % cfg["policy_delay"]:
+        raise ValueError(f"{flag('overlap_learning')} needs {flag('updates_per_step')} ({cfg['updates_per_step']}) to be "
+                         f"a multiple of {flag('policy_delay')} ({cfg['policy_delay']})")
     if cfg["algo"] == "ppo":
         for name in ("ppo_unroll_length", "ppo_num_minibatches", "ppo_update_epochs"):
             if not isinstance(cfg[name], int) or cfg[name] <= 0:

@@ -31,6 +31,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import importlib
+import math
 import operator
 from typing import Any, Callable
 
@@ -43,7 +44,15 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from retd3_jax.agents import replay
-from retd3_jax.agents.off_policy import AgentConfig, AgentState, act_deterministic, explore, init_agent, update_many
+from retd3_jax.agents.off_policy import (
+    AgentConfig,
+    AgentState,
+    act_deterministic,
+    explore,
+    init_agent,
+    update_many,
+    update_many_sampling,
+)
 from retd3_jax.agents.replay import ReplayBuffer, Transition
 from retd3_jax.envs.wrappers import terminated
 
@@ -70,6 +79,9 @@ class TrainConfig:
             raise ValueError(f"learning_starts must be >= 0, got {self.learning_starts}")
         if self.num_envs > self.agent.buffer_capacity:
             raise ValueError(f"num_envs {self.num_envs} exceeds buffer_capacity {self.agent.buffer_capacity}")
+        if self.overlap_learning and self.updates_per_step % self.agent.policy_delay:
+            raise ValueError(f"overlap_learning needs updates_per_step ({self.updates_per_step}) to be a multiple "
+                             f"of policy_delay ({self.agent.policy_delay})")
 
 
 @struct.dataclass
@@ -98,6 +110,13 @@ def on_stream(fn: Callable, stream: int) -> Callable:
     call right where it starts; `force_delay_async` has it wait only where the results are used.
     The call is jax's xla_metadata_call, experimental, so imported here: only overlap_learning
     needs it, and its module has moved between jax versions.
+
+    The call returns `fn`'s results packed into one uint32 vector (every leaf must be 32 bits),
+    unpacked after it: given a tuple of results, XLA (jax 0.11.2, an H100, session 31) made each
+    of the tuple's elements an async call of its own on the stream, one more launch and wait per
+    leaf of the agent. Loops inside `fn` must not scan over arrays or stack their outputs: XLA
+    makes each such slice an async copy and then finds no stream for it ("No ExecutionStreamId
+    found"), so the module does not compile (see `off_policy.update_many_sampling`).
     """
     xla_metadata_call = None
     for module in ("jax.experimental.scheduling_groups", "jax.experimental.xla_metadata", "jax._src.xla_metadata"):
@@ -109,8 +128,29 @@ def on_stream(fn: Callable, stream: int) -> Callable:
             break
     if xla_metadata_call is None:
         raise RuntimeError(f"overlap_learning needs jax's xla_metadata_call, which jax {jax.__version__} lacks")
-    return xla_metadata_call(fn, _xla_stream_annotation=str(stream), inlineable="false",
+
+    results = {}  # the structure of fn's results, recorded when the call traces fn
+
+    def packed(*args):
+        leaves, results["tree"] = jax.tree.flatten(fn(*args))
+        for leaf in leaves:
+            if jnp.dtype(leaf.dtype).itemsize != 4:
+                raise TypeError(f"on_stream packs 32-bit results only, got a {leaf.dtype} of shape {leaf.shape}")
+        results["leaves"] = [(leaf.shape, leaf.dtype) for leaf in leaves]
+        return jnp.concatenate([jax.lax.bitcast_convert_type(leaf, jnp.uint32).reshape(-1) for leaf in leaves])
+
+    call = xla_metadata_call(packed, _xla_stream_annotation=str(stream), inlineable="false",
                              scheduler_hint="force_delay_async")
+
+    def unpacked(*args):
+        flat, leaves, start = call(*args), [], 0
+        for shape, dtype in results["leaves"]:
+            size = math.prod(shape)
+            leaves.append(jax.lax.bitcast_convert_type(flat[start:start + size].reshape(shape), dtype))
+            start += size
+        return jax.tree.unflatten(results["tree"], leaves)
+
+    return unpacked
 
 
 LEARN_SUMS = ("updates", "actor_updates", "critic_loss", "actor_loss", "q_mean", "target_mean", "alpha")
@@ -196,11 +236,16 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
         # Gated by a select, not a lax.cond: a cond would stop the host until the second stream had
         # caught up, before it could launch the env step on the first.
         def gated(agent, buffer, key, ready):
-            learned, sums = learn(agent, buffer, key)
-            return (jax.tree.map(lambda new, old: jnp.where(ready, new, old), learned, agent),
-                    jax.tree.map(lambda s: jnp.where(ready, s, 0.0), sums))
+            learned, m = update_many_sampling(agent, lambda k: replay.sample(buffer, k, local_batch),
+                                              config.updates_per_step, key, axis_name)
+            learned = jax.tree.map(lambda new, old: jnp.where(ready, new, old), learned, agent)
+            # The update counter stays out of the packed results: under make_multi_seed's vmap it
+            # is shared by the seeds, and packed with the per-seed leaves it would gain a seed axis.
+            return learned.replace(step=None), {k: jnp.where(ready, v, 0.0) for k, v in m.items()}
 
-        return on_stream(gated, LEARN_STREAM)(agent, buffer, key, ready)
+        learned, sums = on_stream(gated, LEARN_STREAM)(agent, buffer, key, ready)
+        updates = jnp.where(ready, config.updates_per_step, 0)
+        return learned.replace(step=agent.step + updates), dict(sums, updates=updates.astype(jnp.float32))
 
     def iteration(ts: TrainState, _):
         rng, noise_key, uniform_key, learn_key = jax.random.split(ts.rng, 4)

@@ -412,17 +412,20 @@ def test_policy_delay_gates_actor_and_target_updates():
     assert pattern == [False, False, True, False, False, True]
 
 
+def _state_of(algo: str, n: int):
+    if algo == "sac":
+        return make_state(n_critics=n, algo="sac", policy_delay=2, auto_alpha=True, tau=0.1)
+    if algo == "ddpg":
+        return make_state(n_critics=n, algo="ddpg", policy_delay=1, tau=0.1)
+    return make_state(n_critics=n, algo=algo, **UPDATE_CONFIG)
+
+
 @pytest.mark.parametrize("algo, n, count", [("retd3", 4, 6), ("retd3", 4, 5), ("td3", 2, 6), ("ddpg", 1, 3),
                                             ("sac", 2, 4)])
 def test_update_many_equals_one_update_after_another(algo, n, count):
     """The grouped, cond-free path with its randomness drawn ahead (6 updates, delay 3; DDPG 3,
     delay 1; SAC 4, delay 2) and the fallback (5) match `update`: the same numbers, the same rng."""
-    if algo == "sac":
-        state = make_state(n_critics=n, algo="sac", policy_delay=2, auto_alpha=True, tau=0.1)
-    elif algo == "ddpg":
-        state = make_state(n_critics=n, algo="ddpg", policy_delay=1, tau=0.1)
-    else:
-        state = make_state(n_critics=n, algo=algo, **UPDATE_CONFIG)
+    state = _state_of(algo, n)
     batches = [make_batch(20 + i) for i in range(count)]
     expected, expected_metrics = state, []
     for b in batches:
@@ -437,6 +440,38 @@ def test_update_many_equals_one_update_after_another(algo, n, count):
     assert np.sum(metrics["actor_updated"]) == count // state.config.policy_delay
     drawn_inside, _ = jax.jit(functools.partial(off_policy.update_many, predraw=False))(state, stacked)
     tree_allclose(drawn_inside, got, rtol=1e-5, atol=1e-6)
+
+
+@pytest.mark.parametrize("algo, n, count", [("retd3", 4, 6), ("td3", 2, 6), ("ddpg", 1, 3), ("sac", 2, 4)])
+def test_update_many_sampling_equals_update_many_on_the_batches_it_samples(algo, n, count):
+    """Update k trains on sample_batch(fold_in(key, k)): the same state as update_many on those
+    batches, and its metrics are update_many's summed (actor_loss over the actor updates only)."""
+    state = _state_of(algo, n)
+    stacked = jax.tree.map(lambda *x: jnp.stack(x), *[make_batch(40 + i) for i in range(count)])
+    key = jax.random.PRNGKey(7)
+
+    def pick(k):
+        return jax.random.randint(k, (), 0, count)
+
+    order = np.array([int(pick(jax.random.fold_in(key, k))) for k in range(count)])
+    assert list(order) != list(range(count))
+    want, m = jax.jit(off_policy.update_many)(state, jax.tree.map(lambda x: x[order], stacked))
+
+    def sampling(state, key):
+        return off_policy.update_many_sampling(state, lambda k: jax.tree.map(lambda x: x[pick(k)], stacked), count, key)
+
+    got, sums = jax.jit(sampling)(state, key)
+    tree_allclose(got, want, rtol=1e-5, atol=1e-6)
+    m = jax.device_get(m)
+    expected = {"critic_loss": m["critic_loss"].sum(), "q_mean": m["q_mean"].sum(),
+                "target_mean": m["target_mean"].sum(), "alpha": m["alpha"].sum(),
+                "actor_loss": (m["actor_loss"] * m["actor_updated"]).sum(), "actor_updates": m["actor_updated"].sum()}
+    assert set(sums) == set(expected)
+    for k, v in expected.items():
+        np.testing.assert_allclose(sums[k], v, rtol=1e-5, atol=1e-6, err_msg=k)
+    if state.config.policy_delay > 1:
+        with pytest.raises(ValueError, match="multiple of policy_delay"):
+            off_policy.update_many_sampling(state, lambda k: None, count + 1, key)
 
 
 def test_critic_loss_decreases_on_fixed_batch():

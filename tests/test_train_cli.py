@@ -51,6 +51,7 @@ SMALL = [
         (["--alpha", "-1"], "--alpha"),
         (["--start-states", "random"], "--start-states"),
         (["--algo", "ppo", "--overlap-learning"], "--overlap-learning"),
+        (["--overlap-learning", "--updates-per-step", "3"], "--policy-delay"),
     ],
 )
 def test_bad_flags_are_refused_naming_the_flag(argv, message, capsys, tmp_path):

@@ -7,7 +7,7 @@ import pytest
 from toy_envs import TOY_EPISODE_LENGTH as EPISODE_LENGTH
 from toy_envs import TOY_NUM_CHUNKS as NUM_CHUNKS
 from toy_envs import TOY_NUM_EVAL as NUM_EVAL
-from toy_envs import count_primitive, toy_point_mass, toy_train_config
+from toy_envs import count_primitive, primitive_eqns, toy_point_mass, toy_train_config
 
 from retd3_jax.agents import AgentConfig, replay
 from retd3_jax.agents.off_policy import update_many
@@ -20,6 +20,7 @@ from retd3_jax.training import (
     make_multi_seed_evaluate,
     make_pure_train_fns,
     make_train_fns,
+    on_stream,
     over_seeds,
 )
 
@@ -167,6 +168,15 @@ def test_overlapped_learning_trains_from_the_buffer_as_it_was_before_the_step(ru
     annotated = [line for line in lowered.as_text().splitlines() if "_xla_stream_annotation" in line]
     assert len(annotated) == 1 and " = call @" in annotated[0]
     assert 'scheduler_hint = "force_delay_async"' in annotated[0]
+    # What XLA on a GPU needs of the call (session 31, jax 0.11.2): one result, not a tuple of them,
+    # and no loop inside that slices a scanned array or stacks its outputs.
+    (call,) = primitive_eqns(jax.make_jaxpr(train_chunk)(ts).jaxpr, "xla_metadata_call")
+    assert [v.aval.dtype for v in call.outvars] == [jnp.uint32]
+    scans = primitive_eqns(call.params["jaxpr"].jaxpr, "scan")
+    assert scans
+    for scan in scans:
+        assert len(scan.invars) == scan.params["num_consts"] + scan.params["num_carry"]
+        assert len(scan.outvars) == scan.params["num_carry"]
     compiled = lowered.compile(STREAM_COMPILER_OPTIONS)  # accepted where there is no GPU, and ignored
     history = []
     for _ in range(NUM_CHUNKS):
@@ -197,6 +207,19 @@ def test_overlapped_learning_trains_from_the_buffer_as_it_was_before_the_step(ru
         np.testing.assert_allclose(g, want, rtol=1e-5, atol=1e-6)
     after_insert = jax.tree.leaves(updated_from(stepped.buffer))  # what the plain loop would learn from
     assert max(float(np.max(np.abs(g - w))) for g, w in zip(got, after_insert)) > 1e-4
+
+
+def test_on_stream_returns_fn_results_exactly_and_refuses_what_it_cannot_pack():
+    def fn(x, n):
+        return {"x": x * 2.0, "n": n + 1, "key": jax.random.split(jax.random.PRNGKey(0))}, jnp.float32(-0.0)
+
+    x, n = jnp.array([[1.5, jnp.nan], [jnp.inf, -3.0]]), jnp.int32(-7)
+    got = jax.jit(on_stream(fn, 1))(x, n)
+    jax.tree.map(lambda g, w: np.testing.assert_array_equal(g, w), got, fn(x, n))
+    assert jax.tree.map(lambda a: (a.shape, a.dtype), got) == jax.tree.map(lambda a: (a.shape, a.dtype), fn(x, n))
+    assert np.signbit(got[1])
+    with pytest.raises(TypeError, match="32-bit"):
+        jax.jit(on_stream(lambda x: x.astype(jnp.float16), 1))(x)
 
 
 def test_multi_seed_vmapped_run_matches_single_seed(run):

@@ -97,17 +97,23 @@ def toy_point_mass():
     return base, wrap_for_training(base, TOY_EPISODE_LENGTH, start_states="fresh")
 
 
-def count_primitive(jaxpr, name: str) -> int:
-    """Occurrences of a primitive in a jaxpr, nested jaxprs (scan bodies, cond branches, jit) included."""
-    n = 0
+def primitive_eqns(jaxpr, name: str) -> list:
+    """The equations of a primitive in a jaxpr, nested jaxprs (scan bodies, cond branches, jit) included."""
+    found = []
     for eqn in jaxpr.eqns:
-        n += eqn.primitive.name == name
+        if eqn.primitive.name == name:
+            found.append(eqn)
         for param in eqn.params.values():
             for sub in param if isinstance(param, (list, tuple)) else [param]:
                 sub = getattr(sub, "jaxpr", sub)
                 if hasattr(sub, "eqns"):
-                    n += count_primitive(sub, name)
-    return n
+                    found += primitive_eqns(sub, name)
+    return found
+
+
+def count_primitive(jaxpr, name: str) -> int:
+    """Occurrences of a primitive in a jaxpr, nested jaxprs included."""
+    return len(primitive_eqns(jaxpr, name))
 
 
 def random_transitions(rng: np.random.Generator, b: int, obs_dim: int, act_dim: int):

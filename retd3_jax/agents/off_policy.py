@@ -286,6 +286,54 @@ def update_many(
     return state, jax.tree.map(lambda x: x.reshape(count, *x.shape[2:]), metrics)
 
 
+def update_many_sampling(
+    state: AgentState, sample_batch: Callable[[jax.Array], Transition], count: int, key: jax.Array,
+    axis_name: Any = None,
+) -> tuple[AgentState, dict[str, jax.Array]]:
+    """`count` updates as `update_many` groups them, update k training on `sample_batch(fold_in(key, k))`
+    and drawing its own random numbers; the metrics summed over the updates, not stacked.
+
+    For a learner that runs as one call on a second GPU stream (`training.on_stream`): nothing is
+    scanned over or stacked, because XLA (jax 0.11.2) turns a loop's slice of a scanned array into
+    an async copy of its own, and cannot give a stream to an async op inside such a call ("No
+    ExecutionStreamId found"). Sampling in the loop gathers, which XLA leaves as it is.
+    actor_loss sums the actor updates' losses; actor_updates counts them.
+    """
+    cfg = state.config
+    if count % cfg.policy_delay:
+        raise ValueError(f"count {count} is not a multiple of policy_delay {cfg.policy_delay}")
+
+    def critic_step(state, n, sums):
+        batch = sample_batch(jax.random.fold_in(key, n))
+        with jax.named_scope("critic_update"):
+            state, actor_key, m = critic_update(state, batch, axis_name)
+        sums = dict(sums, **{k: sums[k] + v for k, v in m.items()})
+        return state, batch, actor_key, sums
+
+    def group(carry, _):
+        state, n, sums = carry
+
+        def critic_only(carry, _):
+            state, n, sums = carry
+            sums = dict(sums, alpha=sums["alpha"] + jnp.exp(state.log_alpha))
+            state, _, _, sums = critic_step(state, n, sums)
+            return (state, n + 1, sums), None
+
+        (state, n, sums), _ = jax.lax.scan(critic_only, (state, n, sums), None, length=cfg.policy_delay - 1)
+        state, batch, actor_key, sums = critic_step(state, n, sums)
+        with jax.named_scope("actor_update"):
+            state, actor_loss = actor_update(state, batch, actor_key, axis_name)
+        sums = dict(sums, actor_loss=sums["actor_loss"] + actor_loss, actor_updates=sums["actor_updates"] + 1.0,
+                    alpha=sums["alpha"] + jnp.exp(state.log_alpha))
+        return (state, n + 1, sums), None
+
+    zeros = {k: jnp.zeros((), jnp.float32)
+             for k in ("critic_loss", "q_mean", "target_mean", "actor_loss", "actor_updates", "alpha")}
+    (state, _, sums), _ = jax.lax.scan(group, (state, jnp.zeros((), jnp.int32), zeros), None,
+                                       length=count // cfg.policy_delay)
+    return state, sums
+
+
 def update_keys(rng: jax.Array, step: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(target key, actor key) of update number `step`.
 
