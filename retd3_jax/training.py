@@ -247,7 +247,8 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
         updates = jnp.where(ready, config.updates_per_step, 0)
         return learned.replace(step=agent.step + updates), dict(sums, updates=updates.astype(jnp.float32))
 
-    def iteration(ts: TrainState, _):
+    def iteration(carry: tuple[TrainState, dict[str, jax.Array]], _):
+        ts, learn_totals = carry
         rng, noise_key, uniform_key, learn_key = jax.random.split(ts.rng, 4)
         noise_key, uniform_key, learn_key = device_keys(noise_key, uniform_key, learn_key)
         obs = ts.env_state.obs
@@ -288,13 +289,17 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
             episode_sums = {f"episode/{k}": jnp.sum(jnp.where(ended, v, 0.0))
                             for k, v in env_state.info["episode_metrics"].items()}
             step_means = {f"step/{k}": jnp.mean(v) for k, v in env_state.metrics.items()}
-            sums = {"reward": jnp.sum(env_state.reward), "episodes": jnp.sum(ended),
-                    **episode_sums, **step_means, **learn_sums}
-        return TrainState(agent, buffer, env_state, env_steps, rng), sums
+            sums = {"reward": jnp.sum(env_state.reward), "episodes": jnp.sum(ended), **episode_sums, **step_means}
+            # The learner's sums are added up in the carry rather than stacked per step: stacking is
+            # an async copy on a GPU, and XLA's scheduler starts those as early as it can, which
+            # would drag the wait for an overlapped learner up to right after its start.
+            learn_totals = {k: learn_totals[k] + learn_sums[k] for k in LEARN_SUMS}
+        return (TrainState(agent, buffer, env_state, env_steps, rng), learn_totals), sums
 
     def train_chunk(ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
-        ts, per_step = jax.lax.scan(iteration, ts, None, length=config.steps_per_chunk)
-        s = jax.tree.map(jnp.sum, per_step)
+        zeros = {k: jnp.zeros((), jnp.float32) for k in LEARN_SUMS}
+        (ts, learn_totals), per_step = jax.lax.scan(iteration, (ts, zeros), None, length=config.steps_per_chunk)
+        s = {**jax.tree.map(jnp.sum, per_step), **learn_totals}
         if axis_name is not None:
             # Learning sums come out of `update` already averaged over devices; env sums are local.
             s = {k: v if k in LEARN_SUMS else jax.lax.psum(v, axis_name) for k, v in s.items()}
