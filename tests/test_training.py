@@ -172,17 +172,17 @@ def test_overlapped_learning_trains_from_the_buffer_as_it_was_before_the_step(ru
     # and no loop inside that slices a scanned array or stacks its outputs.
     chunk_jaxpr = jax.make_jaxpr(train_chunk)(ts).jaxpr
     (call,) = primitive_eqns(chunk_jaxpr, "xla_metadata_call")
-    # Nor may the chunk stack the call's results per step: XLA starts those stacking copies early
-    # and drags the wait for the call along. The chunk scan stacks only the env's per-step sums.
-    (chunk_scan,) = [e for e in primitive_eqns(chunk_jaxpr, "scan") if e.params["length"] == config.steps_per_chunk]
-    env_sums = 2 + len(ts.env_state.info["episode_metrics"]) + len(ts.env_state.metrics)
-    assert len(chunk_scan.outvars) - chunk_scan.params["num_carry"] == env_sums
     assert [v.aval.dtype for v in call.outvars] == [jnp.uint32]
     scans = primitive_eqns(call.params["jaxpr"].jaxpr, "scan")
     assert scans
     for scan in scans:
         assert len(scan.invars) == scan.params["num_consts"] + scan.params["num_carry"]
         assert len(scan.outvars) == scan.params["num_carry"]
+    # Nor may the chunk stack the call's results per step: XLA starts those stacking copies early
+    # and drags the wait for the call along. The chunk scan stacks only the env's per-step sums.
+    (chunk_scan,) = [e for e in primitive_eqns(chunk_jaxpr, "scan") if e.params["length"] == config.steps_per_chunk]
+    env_sums = 2 + len(ts.env_state.info["episode_metrics"]) + len(ts.env_state.metrics)
+    assert len(chunk_scan.outvars) - chunk_scan.params["num_carry"] == env_sums
     compiled = lowered.compile(STREAM_COMPILER_OPTIONS)  # accepted where there is no GPU, and ignored
     history = []
     for _ in range(NUM_CHUNKS):
