@@ -47,11 +47,39 @@ def device_events(trace: dict) -> list[dict]:
             and not e.get("name", "").startswith("$")]  # "$file:line fn" are Python frames
 
 
-def read_trace_events(trace_dir: str | Path) -> list[dict]:
-    """The device events of the Perfetto trace `jax.profiler` wrote under trace_dir."""
+def host_api_calls(trace: dict | list, top: int = 25) -> dict:
+    """What the host threads spent their time on, by event name (CUDA API calls such as kernel and
+    graph launches, stream synchronisations and copies, and XLA's own thunk events): the answer to
+    whether the GPU waited on launches or on the host waiting for it. Python frames ("$...") and
+    the device processes' events are left out; nested events count in full, each under its own name."""
+    events = trace["traceEvents"] if isinstance(trace, dict) else trace
+    device = {id(e) for e in device_events(trace)}
+    names = {e["pid"]: e.get("args", {}).get("name", "") for e in events
+             if e.get("ph") == "M" and e.get("name") == "process_name"}
+    device_pids = {pid for pid, name in names.items() if "/device:" in name}
+    by_name = collections.defaultdict(lambda: [0.0, 0])
+    for e in events:
+        if (e.get("ph") != "X" or "dur" not in e or id(e) in device or e.get("pid") in device_pids
+                or e.get("name", "").startswith("$")):
+            continue
+        entry = by_name[e["name"]]
+        entry[0] += e["dur"]
+        entry[1] += 1
+    ranked = sorted(by_name.items(), key=lambda kv: -kv[1][0])
+    return {"events": sum(n for _, n in by_name.values()),
+            "top": [{"name": name, "total_ms": t / 1e3, "count": n} for name, (t, n) in ranked[:top]]}
+
+
+def read_trace(trace_dir: str | Path) -> dict:
+    """The Perfetto trace `jax.profiler` wrote under trace_dir."""
     trace_file = next(Path(trace_dir).rglob("perfetto_trace.json.gz"))
     with gzip.open(trace_file) as f:
-        return device_events(json.load(f))
+        return json.load(f)
+
+
+def read_trace_events(trace_dir: str | Path) -> list[dict]:
+    """The device events of the Perfetto trace `jax.profiler` wrote under trace_dir."""
+    return device_events(read_trace(trace_dir))
 
 
 def hlo_op_names(hlo_text: str) -> dict[str, str]:
@@ -116,11 +144,15 @@ def other_after(events: list[dict], phases: list[str]) -> dict[str, int]:
 
 def by_stream(events: list[dict], phases: list[str]) -> dict[str, dict]:
     """{stream: kernels, kernel time (s) and kernels per phase}, the trace's thread of each device
-    event being its stream: with --overlap-learning the learner's phases should have one of their own."""
-    streams = collections.defaultdict(lambda: {"kernels": 0, "kernel_s": 0.0, "phases": collections.Counter()})
+    event being its stream: with --overlap-learning the learner's phases should have one of their own.
+    graph_kernels counts those the GPU ran as nodes of a CUDA graph (XLA's command buffers), which
+    the host launches a whole graph at a time rather than one by one."""
+    streams = collections.defaultdict(lambda: {"kernels": 0, "graph_kernels": 0, "kernel_s": 0.0,
+                                               "phases": collections.Counter()})
     for e, phase in zip(events, phases):
         s = streams[str(e.get("tid", "?"))]
         s["kernels"] += 1
+        s["graph_kernels"] += "cuda_graph_id" in e.get("args", {})
         s["kernel_s"] += e["dur"] / 1e6
         s["phases"][phase] += 1
     return {k: {**v, "phases": dict(v["phases"].most_common())} for k, v in sorted(streams.items())}
@@ -198,12 +230,15 @@ def main(argv: list[str] | None = None) -> dict:
             ts, metrics = compiled(ts)
             jax.block_until_ready((ts, metrics))
             wall_s = time.perf_counter() - start
-        events = read_trace_events(trace_dir)
+        trace = read_trace(trace_dir)
+        events = device_events(trace)
+        host = host_api_calls(trace)
     out = {"algo": cfg["algo"], "num_envs": cfg["num_envs"], "batch_size": cfg["batch_size"],
            "updates_per_step": cfg["updates_per_step"], "steps_per_chunk": per_chunk // cfg["num_envs"],
            "updates_in_chunk": float(metrics["updates"][0]), "overlap_learning": cfg["overlap_learning"],
            "device": str(jax.devices()[0].device_kind), "jax": jax.__version__, **summarise(events, wall_s, op_names)}
     out["kernels_per_batched_step"] = out["kernels"] / out["steps_per_chunk"]
+    out["host"] = host
     print(f"{out['algo']} {out['num_envs']} envs: chunk {wall_s * 1e3:.1f} ms, {out['kernels']} kernels, "
           f"busy {out['busy_s'] * 1e3:.1f} ms, {out['concurrent_s'] * 1e3:.1f} ms of it two kernels at once, "
           f"{len(out['streams'])} streams")

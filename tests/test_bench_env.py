@@ -312,14 +312,34 @@ def test_profile_phase_of_a_kernel_comes_from_its_hlo_name_stack():
     # unnamed kernels are placed after the named one before them: 0 "a", 5 other, 20 "b", 30 other
     assert other_after(timeline, ["other", "a", "other", "b"]) == {"a": 1, "b": 1}
     # two streams: the learner's kernel [5, 12] runs beside the env's [0, 10] for 5 us
-    streams = [{"ts": 0, "dur": 10, "tid": 7, "name": "env"}, {"ts": 5, "dur": 7, "tid": 9, "name": "learn"},
+    # the learner's kernel ran as a node of a CUDA graph, the env's as lone launches
+    streams = [{"ts": 0, "dur": 10, "tid": 7, "name": "env"},
+               {"ts": 5, "dur": 7, "tid": 9, "name": "learn", "args": {"cuda_graph_id": "5"}},
                {"ts": 20, "dur": 1, "tid": 7, "name": "env"}]
     per_stream = by_stream(streams, ["env_step", "learn", "env_step"])
-    assert {k: (v["kernels"], v["phases"]) for k, v in per_stream.items()} == {
-        "7": (2, {"env_step": 2}), "9": (1, {"learn": 1})}
+    assert {k: (v["kernels"], v["graph_kernels"], v["phases"]) for k, v in per_stream.items()} == {
+        "7": (2, 0, {"env_step": 2}), "9": (1, 1, {"learn": 1})}
     assert per_stream["7"]["kernel_s"] == pytest.approx(11e-6) and per_stream["9"]["kernel_s"] == pytest.approx(7e-6)
     summary = summarise(streams, 30e-6, {})
     assert summary["busy_s"] == pytest.approx(13e-6) and summary["concurrent_s"] == pytest.approx(5e-6)
+
+
+def test_profile_host_calls_leave_out_device_kernels_and_python_frames():
+    from bench.profile_chunk import host_api_calls
+
+    trace = {"traceEvents": [
+        {"ph": "M", "name": "process_name", "pid": 1, "args": {"name": "/device:GPU:0"}},
+        {"ph": "M", "name": "process_name", "pid": 2, "args": {"name": "/host:CPU"}},
+        {"ph": "X", "pid": 1, "tid": 7, "name": "loop_fusion", "ts": 0, "dur": 5},
+        {"ph": "X", "pid": 2, "tid": 3, "name": "cuLaunchKernel", "ts": 0, "dur": 4},
+        {"ph": "X", "pid": 2, "tid": 3, "name": "cuLaunchKernel", "ts": 9, "dur": 2},
+        {"ph": "X", "pid": 2, "tid": 3, "name": "cuStreamSynchronize", "ts": 20, "dur": 30},
+        {"ph": "X", "pid": 2, "tid": 3, "name": "$train.py:12 main", "ts": 0, "dur": 99},
+    ]}
+    calls = host_api_calls(trace)
+    assert calls["events"] == 3
+    assert calls["top"] == [{"name": "cuStreamSynchronize", "total_ms": 0.03, "count": 1},
+                            {"name": "cuLaunchKernel", "total_ms": 0.006, "count": 2}]
 
 
 def test_launch_overhead_times_both_orders_in_fresh_processes(tmp_path):
