@@ -132,7 +132,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--overlap-learning", action=argparse.BooleanOptionalAction, default=None,
                    help="experimental, off-policy algorithms: run each step's gradient updates beside the env step, "
                         "on a second GPU stream, from the buffer as it was before the step; needs --updates-per-step "
-                        "to be a multiple of --policy-delay; 2-3%% faster on an H100 (docs/benchmarks.md, \"Learning "
+                        "to be a multiple of --policy-delay; 2-6%% faster on an H100 (docs/benchmarks.md, \"Learning "
                         "beside the env step\"); a resume keeps the run's setting unless given either form")
     p.add_argument("--no-progress", dest="progress", action="store_false", default=None, help="no progress bar")
     return p

@@ -45,6 +45,7 @@ from jax.sharding import PartitionSpec as P
 
 from retd3_jax.agents import replay
 from retd3_jax.agents.off_policy import (
+    UPDATE_SUMS,
     AgentConfig,
     AgentState,
     act_deterministic,
@@ -233,15 +234,22 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
         return agent, {k: jnp.zeros((), jnp.float32) for k in LEARN_SUMS}
 
     def learn_beside_env(agent: AgentState, buffer: ReplayBuffer, key: jax.Array, ready: jax.Array):
-        # Gated by a select, not a lax.cond: a cond would stop the host until the second stream had
-        # caught up, before it could launch the env step on the first.
+        # Gated by a lax.cond inside the call. Its predicate stops the host until the second
+        # stream has caught up, but that measured no slower than a select (session 32: 293,692
+        # against 289,877 env steps/s, one H100), and before learning_starts nothing is computed
+        # only to be thrown away.
         def gated(agent, buffer, key, ready):
-            learned, m = update_many_sampling(agent, lambda k: replay.sample(buffer, k, local_batch),
-                                              config.updates_per_step, key, axis_name)
-            learned = jax.tree.map(lambda new, old: jnp.where(ready, new, old), learned, agent)
+            def learn_now(agent):
+                return update_many_sampling(agent, lambda k: replay.sample(buffer, k, local_batch),
+                                            config.updates_per_step, key, axis_name)
+
+            def wait(agent):
+                return agent, {k: jnp.zeros((), jnp.float32) for k in UPDATE_SUMS}
+
+            learned, m = jax.lax.cond(ready, learn_now, wait, agent)
             # The update counter stays out of the packed results: under make_multi_seed's vmap it
             # is shared by the seeds, and packed with the per-seed leaves it would gain a seed axis.
-            return learned.replace(step=None), {k: jnp.where(ready, v, 0.0) for k, v in m.items()}
+            return learned.replace(step=None), m
 
         learned, sums = on_stream(gated, LEARN_STREAM)(agent, buffer, key, ready)
         updates = jnp.where(ready, config.updates_per_step, 0)

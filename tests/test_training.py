@@ -173,6 +173,12 @@ def test_overlapped_learning_trains_from_the_buffer_as_it_was_before_the_step(ru
     chunk_jaxpr = jax.make_jaxpr(train_chunk)(ts).jaxpr
     (call,) = primitive_eqns(chunk_jaxpr, "xla_metadata_call")
     assert [v.aval.dtype for v in call.outvars] == [jnp.uint32]
+    # Learning is gated by a cond, so nothing is computed before it starts, and it stays a cond
+    # under make_multi_seed's vmap (the counters are unbatched), which would otherwise run both branches.
+    init_seeds, chunk_seeds = make_multi_seed(POINT_MASS, config)
+    seeds_jaxpr = jax.make_jaxpr(chunk_seeds)(init_seeds(jnp.stack([jax.random.PRNGKey(0)] * 2))).jaxpr
+    for stream_call in (call, *primitive_eqns(seeds_jaxpr, "xla_metadata_call")):
+        assert "cond" in [e.primitive.name for e in stream_call.params["jaxpr"].jaxpr.eqns]
     scans = primitive_eqns(call.params["jaxpr"].jaxpr, "scan")
     assert scans
     for scan in scans:

@@ -286,6 +286,10 @@ def update_many(
     return state, jax.tree.map(lambda x: x.reshape(count, *x.shape[2:]), metrics)
 
 
+# The metrics update_many_sampling sums over its updates.
+UPDATE_SUMS = ("critic_loss", "q_mean", "target_mean", "actor_loss", "actor_updates", "alpha")
+
+
 def update_many_sampling(
     state: AgentState, sample_batch: Callable[[jax.Array], Transition], count: int, key: jax.Array,
     axis_name: Any = None,
@@ -327,8 +331,7 @@ def update_many_sampling(
                     alpha=sums["alpha"] + jnp.exp(state.log_alpha))
         return (state, n + 1, sums), None
 
-    zeros = {k: jnp.zeros((), jnp.float32)
-             for k in ("critic_loss", "q_mean", "target_mean", "actor_loss", "actor_updates", "alpha")}
+    zeros = {k: jnp.zeros((), jnp.float32) for k in UPDATE_SUMS}
     (state, _, sums), _ = jax.lax.scan(group, (state, jnp.zeros((), jnp.int32), zeros), None,
                                        length=count // cfg.policy_delay)
     return state, sums
