@@ -154,7 +154,14 @@ def on_stream(fn: Callable, stream: int) -> Callable:
     return unpacked
 
 
-LEARN_SUMS = ("updates", "actor_updates", "critic_loss", "actor_loss", "q_mean", "target_mean", "alpha")
+# What a chunk's learning adds up: update_many_sampling's sums and the number of updates.
+LEARN_SUMS = ("updates", *UPDATE_SUMS)
+
+
+def zero_sums(names: tuple[str, ...]) -> dict[str, jax.Array]:
+    return {k: jnp.zeros((), jnp.float32) for k in names}
+
+
 DEVICE_AXIS = "devices"
 
 
@@ -231,7 +238,7 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
         return (env_steps >= learn_from) & (buffer.size >= local_learn_from)
 
     def no_learning(agent: AgentState, buffer: ReplayBuffer, key: jax.Array):
-        return agent, {k: jnp.zeros((), jnp.float32) for k in LEARN_SUMS}
+        return agent, zero_sums(LEARN_SUMS)
 
     def learn_beside_env(agent: AgentState, buffer: ReplayBuffer, key: jax.Array, ready: jax.Array):
         # Gated by a lax.cond inside the call. Its predicate stops the host until the second
@@ -244,7 +251,7 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
                                             config.updates_per_step, key, axis_name)
 
             def wait(agent):
-                return agent, {k: jnp.zeros((), jnp.float32) for k in UPDATE_SUMS}
+                return agent, zero_sums(UPDATE_SUMS)
 
             learned, m = jax.lax.cond(ready, learn_now, wait, agent)
             # The update counter stays out of the packed results: under make_multi_seed's vmap it
@@ -305,8 +312,8 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
         return (TrainState(agent, buffer, env_state, env_steps, rng), learn_totals), sums
 
     def train_chunk(ts: TrainState) -> tuple[TrainState, dict[str, jax.Array]]:
-        zeros = {k: jnp.zeros((), jnp.float32) for k in LEARN_SUMS}
-        (ts, learn_totals), per_step = jax.lax.scan(iteration, (ts, zeros), None, length=config.steps_per_chunk)
+        (ts, learn_totals), per_step = jax.lax.scan(iteration, (ts, zero_sums(LEARN_SUMS)), None,
+                                                    length=config.steps_per_chunk)
         s = {**jax.tree.map(jnp.sum, per_step), **learn_totals}
         if axis_name is not None:
             # Learning sums come out of `update` already averaged over devices; env sums are local.

@@ -287,7 +287,7 @@ def update_many(
 
 
 # The metrics update_many_sampling sums over its updates.
-UPDATE_SUMS = ("critic_loss", "q_mean", "target_mean", "actor_loss", "actor_updates", "alpha")
+UPDATE_SUMS = ("actor_updates", "critic_loss", "actor_loss", "q_mean", "target_mean", "alpha")
 
 
 def update_many_sampling(
