@@ -134,10 +134,6 @@ def parser() -> argparse.ArgumentParser:
                         "on a second GPU stream, from the buffer as it was before the step; needs --updates-per-step "
                         "to be a multiple of --policy-delay; 2-6%% faster on an H100 (docs/benchmarks.md, \"Learning "
                         "beside the env step\"); a resume keeps the run's setting unless given either form")
-    p.add_argument("--fused-critics", action=argparse.BooleanOptionalAction, default=None,
-                   help="experimental, off-policy algorithms: the critics' forward and backward passes as hand-fused "
-                        "Pallas kernels (GPU; interpreted, slowly, elsewhere); needs two hidden layers of one "
-                        "power-of-two width and a batch size that is a multiple of 32 (docs/benchmarks.md)")
     p.add_argument("--no-progress", dest="progress", action="store_false", default=None, help="no progress bar")
     return p
 

@@ -204,13 +204,12 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--buffer-size", type=int, default=None, help="smaller for toy runs")
     p.add_argument("--steps-per-chunk", type=int, default=None, help="default: the preset's")
     p.add_argument("--overlap-learning", action="store_true", help="train.py --overlap-learning")
-    p.add_argument("--fused-critics", action="store_true", help="train.py --fused-critics")
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
     if args.num_envs < 1:
         p.error("--num-envs must be positive")
     overrides = dict(algo=args.algo, num_envs=args.num_envs, seeds=[0], progress=False,
-                     overlap_learning=args.overlap_learning, fused_critics=args.fused_critics)
+                     overlap_learning=args.overlap_learning)
     if args.buffer_size:
         overrides["buffer_size"] = args.buffer_size
     if args.steps_per_chunk:

@@ -44,8 +44,6 @@ def single(args) -> dict:
         overrides["hidden"] = args.hidden
     if args.overlap_learning:
         overrides["overlap_learning"] = True
-    if args.fused_critics:
-        overrides["fused_critics"] = True
     cfg = runner.resolve_config(overrides)
     run_dir = Path(tempfile.mkdtemp()) / "run"
     start = time.time()
@@ -71,7 +69,7 @@ def single(args) -> dict:
         "walking_at_wall_s": float(walking[0]["wall_time"]) if walking else None,
         "peak_device_memory_gb": stats.get("peak_bytes_in_use", 0) / 2**30 if stats else None,
         "device": str(jax.devices()[0].device_kind), "jax": jax.__version__, "fast_compile": args.fast_compile,
-        "overlap_learning": cfg["overlap_learning"], "fused_critics": cfg["fused_critics"],
+        "overlap_learning": cfg["overlap_learning"],
         "eval_curve": [(int(r["env_steps"]), float(r["eval_return"]), float(r["wall_time"]))
                        for r in seed0 if r.get("eval_return") not in ("", None)],
     }
@@ -92,7 +90,6 @@ def main() -> None:
     p.add_argument("--hidden", type=int, nargs="+", default=None)
     p.add_argument("--fast-compile", action="store_true", help="train.py --fast-compile")
     p.add_argument("--overlap-learning", action="store_true", help="train.py --overlap-learning")
-    p.add_argument("--fused-critics", action="store_true", help="train.py --fused-critics")
     p.add_argument("--json", default=None)
     p.add_argument("--single", action="store_true", help=argparse.SUPPRESS)
     args = p.parse_args()
@@ -144,8 +141,6 @@ def _child_argv(n: int, args) -> list[str]:
         cmd += ["--fast-compile"]
     if args.overlap_learning:
         cmd += ["--overlap-learning"]
-    if args.fused_critics:
-        cmd += ["--fused-critics"]
     return cmd
 
 

@@ -50,7 +50,7 @@ def random_batches(key: jax.Array, updates: int, batch_size: int) -> dict:
 
 
 def ours(algo: str, n_critics: int | None, batch_size: int, hidden: tuple[int, ...], auto_alpha: bool = False,
-         per_update_cond: bool = False, unroll: int = 1, predraw: bool = True, fused: bool = False):
+         per_update_cond: bool = False, unroll: int = 1, predraw: bool = True):
     """(state, run) with run(state, batches) -> state after all the updates, as training does."""
     from retd3_jax import runner
     from retd3_jax.agents import off_policy
@@ -58,8 +58,7 @@ def ours(algo: str, n_critics: int | None, batch_size: int, hidden: tuple[int, .
 
     # the agent train.py would build: the parallel preset's learning rates, policy delay per algorithm
     cfg = runner.resolve_config(dict(algo=algo, n_critics=n_critics if algo == "retd3" else None,
-                                     batch_size=batch_size, hidden=list(hidden), auto_alpha=auto_alpha,
-                                     fused_critics=fused))
+                                     batch_size=batch_size, hidden=list(hidden), auto_alpha=auto_alpha))
     state = off_policy.init_agent(jax.random.PRNGKey(0), OBS_DIM, ACT_DIM, runner.train_config(cfg).agent)
 
     def run(state, batches):
@@ -170,12 +169,7 @@ LEARNERS = {
     "sac": lambda a: ours("sac", None, a.batch_size, a.hidden, unroll=a.unroll),
     "sac_auto_alpha": lambda a: ours("sac", None, a.batch_size, a.hidden, auto_alpha=True, unroll=a.unroll),
     "brax_sac": lambda a: brax_sac(a.batch_size, a.hidden),
-    # the critics' passes as hand-fused Pallas kernels (retd3_jax.agents.fused_critics)
-    "retd3_fused": lambda a: ours("retd3", a.n_critics, a.batch_size, a.hidden, unroll=a.unroll, fused=True),
-    "td3_fused": lambda a: ours("td3", None, a.batch_size, a.hidden, unroll=a.unroll, fused=True),
-    "sac_fused": lambda a: ours("sac", None, a.batch_size, a.hidden, unroll=a.unroll, fused=True),
 }
-DEFAULT_LEARNERS = [name for name in LEARNERS if not name.endswith("_fused")]
 
 
 def main(argv: list[str] | None = None) -> dict:
@@ -186,18 +180,13 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--n-critics", type=int, default=4, help="RE-TD3's N")
     p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
     p.add_argument("--unroll", type=int, default=1, help="lax.scan unroll of our update_many (not of Brax's)")
-    p.add_argument("--learners", nargs="+", choices=sorted(LEARNERS), default=DEFAULT_LEARNERS)
-    p.add_argument("--fused-block-rows", type=int, default=None, help="fused_critics.BLOCK_ROWS for the *_fused learners")
-    p.add_argument("--fused-num-warps", type=int, default=None, help="fused_critics.NUM_WARPS for the *_fused learners")
+    p.add_argument("--learners", nargs="+", choices=sorted(LEARNERS), default=list(LEARNERS))
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
     for name in ("batch_size", "updates", "repeats", "n_critics", "unroll"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be positive")
     args.hidden = tuple(args.hidden)
-    from retd3_jax.agents import fused_critics
-    fused_critics.BLOCK_ROWS = args.fused_block_rows or fused_critics.BLOCK_ROWS
-    fused_critics.NUM_WARPS = args.fused_num_warps or fused_critics.NUM_WARPS
     batches = random_batches(jax.random.PRNGKey(42), args.updates, args.batch_size)
     results = {}
     for name in args.learners:
@@ -215,8 +204,7 @@ def main(argv: list[str] | None = None) -> dict:
            "unroll": args.unroll, "xla_flags": os.environ.get("XLA_FLAGS", ""),
            "prng_impl": str(jax.config.jax_default_prng_impl),
            "threefry_gpu_kernel_lowering": bool(jax.config.jax_threefry_gpu_kernel_lowering),
-           "hidden": list(args.hidden), "fused_block_rows": fused_critics.BLOCK_ROWS,
-           "fused_num_warps": fused_critics.NUM_WARPS, "device": str(jax.devices()[0].device_kind), "jax": jax.__version__,
+           "hidden": list(args.hidden), "device": str(jax.devices()[0].device_kind), "jax": jax.__version__,
            "results": results}
     write_json(args.json, out)
     return out

@@ -37,7 +37,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from retd3_jax import envs, figures, policy_file
-from retd3_jax.agents import fused_critics
 from retd3_jax.agents.off_policy import ALGORITHMS, AgentConfig
 from retd3_jax.training import STREAM_COMPILER_OPTIONS, TrainConfig, make_multi_seed, make_multi_seed_evaluate
 from retd3_jax.agents.ppo import PPOConfig
@@ -48,8 +47,7 @@ METRICS_FILE = "metrics.csv"
 PRESETS = ("parallel", "paper")
 # A resumed run may change only how long it goes on, how often it reports, and whether its updates
 # overlap the env step (no saved state depends on that).
-RESUMABLE_CHANGES = ("total_steps", "eval_every", "checkpoint_every", "progress", "snapshots", "overlap_learning",
-                     "fused_critics")
+RESUMABLE_CHANGES = ("total_steps", "eval_every", "checkpoint_every", "progress", "snapshots", "overlap_learning")
 SNAPSHOT_DIR = "snapshots"
 SNAPSHOT_PATTERN = "policy_seed{seed}_{env_steps:010d}.npz"
 # PPO's own hyperparameters (config keys ppo_<name>); lr, gamma and hidden are shared with the others.
@@ -83,7 +81,7 @@ def defaults() -> dict[str, Any]:
         hidden=list(a.hidden), actor_lr=a.actor_lr, critic_lr=a.critic_lr, gamma=a.gamma, tau=a.tau,
         policy_delay=a.policy_delay, exploration_noise=a.exploration_noise, target_noise=a.target_noise,
         target_noise_clip=a.target_noise_clip, alpha=a.alpha, auto_alpha=a.auto_alpha, env={},
-        start_states=envs.DEFAULT_START_STATES, overlap_learning=False, fused_critics=False, progress=True, snapshots=False, **{f"ppo_{k}": getattr(PPOConfig(), k) for k in PPO_KEYS},
+        start_states=envs.DEFAULT_START_STATES, overlap_learning=False, progress=True, snapshots=False, **{f"ppo_{k}": getattr(PPOConfig(), k) for k in PPO_KEYS},
     )
 
 
@@ -172,12 +170,6 @@ def validate(cfg: dict[str, Any]) -> None:
         raise ValueError(f"{flag('hidden')} sizes must be positive, got {cfg['hidden']}")
     if cfg["algo"] == "ppo" and cfg["overlap_learning"]:
         raise ValueError(f"{flag('overlap_learning')} is for the off-policy algorithms; ppo learns from its own rollouts")
-    if cfg["algo"] == "ppo" and cfg["fused_critics"]:
-        raise ValueError(f"{flag('fused_critics')} is for the off-policy algorithms; ppo has no critic ensemble")
-    if cfg["fused_critics"]:
-        why = fused_critics.unsupported(tuple(cfg["hidden"]), cfg["batch_size"] // len(jax.devices()))
-        if why:
-            raise ValueError(f"{flag('fused_critics')}: {why}")
     if cfg["overlap_learning"] and cfg["updates_per_step"] % cfg["policy_delay"]:
         raise ValueError(f"{flag('overlap_learning')} needs {flag('updates_per_step')} ({cfg['updates_per_step']}) to be "
                          f"a multiple of {flag('policy_delay')} ({cfg['policy_delay']})")
@@ -236,7 +228,7 @@ def train_config(cfg: dict[str, Any]) -> TrainConfig:
         gamma=cfg["gamma"], tau=cfg["tau"], batch_size=cfg["batch_size"], buffer_capacity=cfg["buffer_size"],
         policy_delay=cfg["policy_delay"], target_noise=cfg["target_noise"],
         target_noise_clip=cfg["target_noise_clip"], exploration_noise=cfg["exploration_noise"],
-        hidden=tuple(cfg["hidden"]), alpha=cfg["alpha"], auto_alpha=cfg["auto_alpha"], fused_critics=cfg["fused_critics"],
+        hidden=tuple(cfg["hidden"]), alpha=cfg["alpha"], auto_alpha=cfg["auto_alpha"],
     )
     return TrainConfig(agent=agent, num_envs=cfg["num_envs"], learning_starts=cfg["learning_starts"],
                        updates_per_step=cfg["updates_per_step"], steps_per_chunk=cfg["steps_per_chunk"],
@@ -283,7 +275,6 @@ def load_run_config(run_dir: Path, overrides: dict[str, Any]) -> dict[str, Any]:
         raise RunError(f"--resume {run_dir}: {CONFIG_FILE} is corrupt ({e})") from e
     # Runs saved before the env config was stored whole hold only its overrides.
     saved["env"] = envs.resolved_config(**saved.get("env", {}))
-    saved.setdefault("fused_critics", False)
     saved.setdefault("overlap_learning", False)  # runs saved before the setting existed learned after the step
     # Runs saved before the choice existed trained with fixed starts, except those of 2026-12-20
     # (fresh), whose checkpoints resume only with --start-states fresh: either may be asked for.

@@ -378,16 +378,3 @@ def test_gpu_session_script_runs_picked_stages_and_packs_their_results(tmp_path)
     proc = subprocess.run(["bash", "bench/gpu_session.sh"], cwd=root, capture_output=True, text=True, check=False,
                           env=dict(env, ONLY="warm", MAXS="-1", OUT=str(tmp_path / "late")), timeout=300)
     assert proc.returncode == 0 and "warm: skipped" in (tmp_path / "late" / "summary.txt").read_text()
-
-
-def test_fused_critics_check_agrees_with_xla_and_times_both_toy_cpu(tmp_path):
-    from bench import fused_critics_check
-
-    out = tmp_path / "fused.json"
-    result = fused_critics_check.main(["--batch-size", "32", "--n-critics", "2", "--hidden", "64", "--repeats", "1",
-                                       "--block-rows", "16", "--json", str(out)])
-    assert json.loads(out.read_text())["results"].keys() == {"q", "critic_grad", "action_grad"}
-    for r in result["results"].values():
-        assert r["max_rel_diff"] < 1e-5 and _positive(r["xla_ms"]) and _positive(r["fused_ms"]), r
-    with pytest.raises(SystemExit):  # a hidden width the kernels cannot tile
-        fused_critics_check.main(["--hidden", "48", "--repeats", "1"])

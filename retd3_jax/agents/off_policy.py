@@ -49,7 +49,6 @@ import jax.numpy as jnp
 import optax
 from flax import struct
 
-from retd3_jax.agents import fused_critics
 from retd3_jax.agents.networks import Actor, CriticEnsemble, SquashedGaussianActor
 from retd3_jax.agents.replay import Transition
 
@@ -73,7 +72,6 @@ class AgentConfig:
     hidden: tuple[int, ...] = (256, 256)
     alpha: float = 0.2  # SAC's entropy temperature (the paper's value); the initial one with auto_alpha
     auto_alpha: bool = False  # SAC: learn alpha towards the target entropy -act_dim
-    fused_critics: bool = False  # the critics' passes as hand-fused Pallas kernels (experimental, `fused_critics`)
 
     def __post_init__(self):
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
@@ -103,23 +101,11 @@ class AgentConfig:
             raise ValueError("noise scales must be non-negative")
         if not self.hidden or min(self.hidden) < 1:
             raise ValueError(f"hidden sizes must be positive, got {self.hidden}")
-        if self.fused_critics:
-            why = fused_critics.unsupported(self.hidden, self.batch_size)
-            if why:
-                raise ValueError(why)
 
 
 class Networks(NamedTuple):
     actor: Actor | SquashedGaussianActor
     critics: CriticEnsemble
-    fused_critics: bool = False
-
-    def q(self, critic_params: Any, obs: jax.Array, act: jax.Array) -> jax.Array:
-        """Q of every critic in `critic_params` (as many as its leading axis holds), shape (n, B)."""
-        if self.fused_critics:
-            return fused_critics.ensemble_q(critic_params, obs, act)
-        n = jax.tree.leaves(critic_params)[0].shape[0]
-        return self.critics.clone(n=n).apply(critic_params, obs, act)
 
 
 def make_networks(config: AgentConfig, act_dim: int) -> Networks:
@@ -127,7 +113,6 @@ def make_networks(config: AgentConfig, act_dim: int) -> Networks:
     return Networks(
         actor=actor_cls(act_dim=act_dim, hidden=config.hidden),
         critics=CriticEnsemble(n=config.n_critics, hidden=config.hidden),
-        fused_critics=config.fused_critics,
     )
 
 
@@ -402,7 +387,7 @@ def critic_update(
         y = ALGORITHMS[cfg.algo].target(nets, state, batch, target_drawn)
 
     def critic_loss_fn(params):
-        q = nets.q(params, batch.obs, batch.action)  # (N, B)
+        q = nets.critics.apply(params, batch.obs, batch.action)  # (N, B)
         return jnp.sum(jnp.mean((q - y) ** 2, axis=-1)), q
 
     if axis_name is None:
@@ -490,7 +475,7 @@ def select_pair(key: jax.Array, n: int) -> jax.Array:
 def critics_subset(nets: Networks, params: Any, members: jax.Array, obs: jax.Array, act: jax.Array) -> jax.Array:
     """Q of the chosen ensemble members only, shape (len(members), B), without evaluating the rest."""
     chosen = jax.tree.map(lambda p: jnp.asarray(p)[members], params)  # asarray: params may be NumPy
-    return nets.q(chosen, obs, act)
+    return nets.critics.clone(n=members.shape[0]).apply(chosen, obs, act)
 
 
 def standard_normal(key: jax.Array, batch_size: int, act_dim: int) -> jax.Array:
@@ -542,7 +527,7 @@ def td3_actor_loss(actor_params, nets, state, batch, key):
 
 def retd3_actor_loss(actor_params, nets, state, batch, key):
     action = nets.actor.apply(actor_params, batch.obs)
-    return -jnp.mean(nets.q(state.critic_params, batch.obs, action))  # over critics and batch
+    return -jnp.mean(nets.critics.apply(state.critic_params, batch.obs, action))  # over critics and batch
 
 
 def ddpg_target(nets, state, batch, drawn):
@@ -562,14 +547,14 @@ def sac_draw(config, key, batch_size, act_dim):
 def sac_target(nets, state, batch, drawn):
     next_action, next_log_prob = nets.actor.apply(state.actor_params, batch.next_obs, drawn,
                                                   method=nets.actor.sample_from_noise)
-    next_q = nets.q(state.target_critic_params, batch.next_obs, next_action)  # (2, B)
+    next_q = nets.critics.apply(state.target_critic_params, batch.next_obs, next_action)  # (2, B)
     alpha = jnp.exp(state.log_alpha)
     return bellman(state.config, batch, jnp.min(next_q, axis=0) - alpha * next_log_prob)
 
 
 def sac_actor_loss(actor_params, nets, state, batch, key):
     action, log_prob = nets.actor.apply(actor_params, batch.obs, key, method=nets.actor.sample)
-    q = nets.q(state.critic_params, batch.obs, action)
+    q = nets.critics.apply(state.critic_params, batch.obs, action)
     return jnp.mean(jnp.exp(state.log_alpha) * log_prob - jnp.min(q, axis=0))
 
 
