@@ -35,11 +35,16 @@ from retd3_jax import envs, runner
 PHASES = ("critic_update", "actor_update", "replay_sample", "learn", "env_step", "replay_insert", "act", "metrics")
 
 
+def process_names(events: list[dict]) -> dict:
+    """{pid: the trace's name of that process}."""
+    return {e["pid"]: e.get("args", {}).get("name", "") for e in events
+            if e.get("ph") == "M" and e.get("name") == "process_name"}
+
+
 def device_events(trace: dict) -> list[dict]:
     """The complete ('X') events of the device processes (GPU streams; on the CPU, XLA's host ones)."""
     events = trace["traceEvents"] if isinstance(trace, dict) else trace
-    names = {e["pid"]: e.get("args", {}).get("name", "") for e in events
-             if e.get("ph") == "M" and e.get("name") == "process_name"}
+    names = process_names(events)
     device_pids = {pid for pid, name in names.items() if "/device:" in name and "CPU" not in name.upper()[:12]}
     if not device_pids:  # CPU backend: XLA's thunks run in the host process
         device_pids = {pid for pid, name in names.items() if "/host:CPU" in name}
@@ -54,9 +59,7 @@ def host_api_calls(trace: dict | list, top: int = 25) -> dict:
     the device processes' events are left out; nested events count in full, each under its own name."""
     events = trace["traceEvents"] if isinstance(trace, dict) else trace
     device = {id(e) for e in device_events(trace)}
-    names = {e["pid"]: e.get("args", {}).get("name", "") for e in events
-             if e.get("ph") == "M" and e.get("name") == "process_name"}
-    device_pids = {pid for pid, name in names.items() if "/device:" in name}
+    device_pids = {pid for pid, name in process_names(events).items() if "/device:" in name}
     by_name = collections.defaultdict(lambda: [0.0, 0])
     for e in events:
         if (e.get("ph") != "X" or "dur" not in e or id(e) in device or e.get("pid") in device_pids

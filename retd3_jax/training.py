@@ -46,6 +46,7 @@ from jax.sharding import PartitionSpec as P
 from retd3_jax.agents import replay
 from retd3_jax.agents.off_policy import (
     UPDATE_SUMS,
+    zero_sums,
     AgentConfig,
     AgentState,
     act_deterministic,
@@ -156,10 +157,6 @@ def on_stream(fn: Callable, stream: int) -> Callable:
 
 # What a chunk's learning adds up: update_many_sampling's sums and the number of updates.
 LEARN_SUMS = ("updates", *UPDATE_SUMS)
-
-
-def zero_sums(names: tuple[str, ...]) -> dict[str, jax.Array]:
-    return {k: jnp.zeros((), jnp.float32) for k in names}
 
 
 DEVICE_AXIS = "devices"

@@ -290,6 +290,10 @@ def update_many(
 UPDATE_SUMS = ("actor_updates", "critic_loss", "actor_loss", "q_mean", "target_mean", "alpha")
 
 
+def zero_sums(names: tuple[str, ...]) -> dict[str, jax.Array]:
+    return {k: jnp.zeros((), jnp.float32) for k in names}
+
+
 def update_many_sampling(
     state: AgentState, sample_batch: Callable[[jax.Array], Transition], count: int, key: jax.Array,
     axis_name: Any = None,
@@ -331,8 +335,7 @@ def update_many_sampling(
                     alpha=sums["alpha"] + jnp.exp(state.log_alpha))
         return (state, n + 1, sums), None
 
-    zeros = {k: jnp.zeros((), jnp.float32) for k in UPDATE_SUMS}
-    (state, _, sums), _ = jax.lax.scan(group, (state, jnp.zeros((), jnp.int32), zeros), None,
+    (state, _, sums), _ = jax.lax.scan(group, (state, jnp.zeros((), jnp.int32), zero_sums(UPDATE_SUMS)), None,
                                        length=count // cfg.policy_delay)
     return state, sums
 
