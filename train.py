@@ -130,10 +130,11 @@ def parser() -> argparse.ArgumentParser:
                    help="compile faster on a GPU and train about 7%% slower: no Triton GEMM autotuning, and no "
                         "autotuning at all for init and the evaluation; for short runs (docs/benchmarks.md)")
     p.add_argument("--overlap-learning", action=argparse.BooleanOptionalAction, default=None,
-                   help="experimental, off-policy algorithms: run each step's gradient updates beside the env step, "
-                        "on a second GPU stream, from the buffer as it was before the step; needs --updates-per-step "
-                        "to be a multiple of --policy-delay; 2-6%% faster on an H100 (docs/benchmarks.md, \"Learning "
-                        "beside the env step\"); a resume keeps the run's setting unless given either form")
+                   help="experimental, off-policy algorithms: each step's gradient updates sample the buffer as it "
+                        "was before the step, so that the GPU runs them and the env step at once; needs "
+                        "--updates-per-step to be a multiple of --policy-delay; 1.07-1.09x the env steps/s on an H100 "
+                        "(docs/benchmarks.md, \"Concurrent CUDA graphs\"); a resume keeps the run's setting unless "
+                        "given either form")
     p.add_argument("--no-progress", dest="progress", action="store_false", default=None, help="no progress bar")
     return p
 

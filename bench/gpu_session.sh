@@ -32,9 +32,9 @@
 #   ct_cmdbuf_while  the same with XLA's command buffers (CUDA graphs) extended to while loops and
 #                  conditionals, which XLA otherwise runs from the host, one iteration at a time
 #   ct_cmdbuf_off  the same with command buffers off
-#   ours_retd3_overlap  ours_retd3 with --overlap-learning (the updates on a second GPU stream)
+#   ours_retd3_overlap  ours_retd3 with --overlap-learning (the updates beside the env step)
 #   ours_prof_overlap   ours_prof with --overlap-learning, and XLA's optimised HLO of the chunk, with the lines
-#                  that show where the schedule starts and awaits the learner's call
+#                  that show where the schedule puts the learner's cond
 #   ours_prof      bench.profile_chunk: one RE-TD3 chunk under jax.profiler, kernels per phase
 #   brax_prof      bench.brax_peer --algo sac with one training epoch under jax.profiler, the same summary,
 #                  its kernels put in phases through XLA's HLO dump (give it STAGE_LIMIT=420 or so)
@@ -114,9 +114,9 @@ stage ours_retd3_overlap "$PY" bench/train_throughput.py --algo retd3 --num-envs
   --eval-every 1000000 --overlap-learning --json "$R/ours_retd3_overlap.json"
 stage ours_prof_overlap env XLA_FLAGS="--xla_dump_to=/tmp/hlo_overlap$TAG --xla_dump_hlo_as_text --xla_dump_hlo_module_re=multi_chunk" \
   "$PY" -m bench.profile_chunk --algo retd3 --num-envs 4096 --overlap-learning --json "$R/ours_prof_overlap.json"
-if compgen -G "/tmp/hlo_overlap$TAG/*after_optimizations.txt" >/dev/null; then  # where the schedule puts the learner's call
+if compgen -G "/tmp/hlo_overlap$TAG/*after_optimizations.txt" >/dev/null; then  # where the schedule puts the learner's cond
   for f in /tmp/hlo_overlap$TAG/*after_optimizations.txt; do
-    grep -nE "stream_annotation|-start|-done|^ROOT|while\(" "$f" | cut -c1-400 >"$R/overlap_schedule_$(basename "$f")"
+    grep -nE "conditional\(|^ROOT|while\(" "$f" | cut -c1-400 >"$R/overlap_schedule_$(basename "$f")"
     gzip -c "$f" >"$R/$(basename "$f").gz"
   done
   tar czf "$OUT/r.tgz.part" -C "$R" . && mv "$OUT/r.tgz.part" "$OUT/r.tgz"

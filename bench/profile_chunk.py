@@ -147,7 +147,7 @@ def other_after(events: list[dict], phases: list[str]) -> dict[str, int]:
 
 def by_stream(events: list[dict], phases: list[str]) -> dict[str, dict]:
     """{stream: kernels, kernel time (s) and kernels per phase}, the trace's thread of each device
-    event being its stream: with --overlap-learning the learner's phases should have one of their own.
+    event being its stream.
     graph_kernels counts those the GPU ran as nodes of a CUDA graph (XLA's command buffers), which
     the host launches a whole graph at a time rather than one by one."""
     streams = collections.defaultdict(lambda: {"kernels": 0, "graph_kernels": 0, "kernel_s": 0.0,
@@ -221,7 +221,7 @@ def main(argv: list[str] | None = None) -> dict:
     init, chunk, per_chunk, _ = runner.make_functions(cfg, envs.make("LaikagoWalk", **cfg["env"]))
     keys, _ = runner.seed_keys(cfg["seeds"])
     ts = init(keys)
-    compiled = chunk.lower(ts).compile(runner.chunk_compiler_options(cfg, None))
+    compiled = chunk.lower(ts).compile(runner.chunk_compiler_options(None))
     op_names = hlo_op_names(compiled.as_text())
     chunks_before = 1 + -(-max(cfg["learning_starts"], cfg["batch_size"]) // per_chunk)
     for _ in range(chunks_before):  # warm up, and fill the buffer until every step learns

@@ -38,7 +38,7 @@ import numpy as np
 
 from retd3_jax import envs, figures, policy_file
 from retd3_jax.agents.off_policy import ALGORITHMS, AgentConfig
-from retd3_jax.training import STREAM_COMPILER_OPTIONS, TrainConfig, make_multi_seed, make_multi_seed_evaluate
+from retd3_jax.training import CONCURRENT_GRAPHS, TrainConfig, make_multi_seed, make_multi_seed_evaluate
 from retd3_jax.agents.ppo import PPOConfig
 from retd3_jax.ppo_training import PPOTrainConfig, make_ppo_multi_seed
 
@@ -540,12 +540,9 @@ FAST_COMPILE_OPTIONS = {"xla_gpu_enable_triton_gemm": False}
 FAST_COMPILE_SIDE_OPTIONS = {**FAST_COMPILE_OPTIONS, "xla_gpu_autotune_level": 0}
 
 
-def chunk_compiler_options(cfg: dict[str, Any], options: dict[str, Any] | None) -> dict[str, Any] | None:
-    """The training chunk's XLA options: `options`, and the second GPU stream where learning
-    overlaps the env step."""
-    if cfg["overlap_learning"]:
-        return {**(options or {}), **STREAM_COMPILER_OPTIONS}
-    return options
+def chunk_compiler_options(options: dict[str, Any] | None) -> dict[str, Any]:
+    """The training chunk's XLA options: `options`, and CUDA graphs that run independent kernels at once."""
+    return {**(options or {}), **CONCURRENT_GRAPHS}
 
 
 def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: bool = False,
@@ -645,7 +642,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
             opened_log = pool.submit(open_log)
             evaluate = pool.submit(compile_evaluate)
             pool.submit(figures.pyplot)  # for the reward curve at the end, imported while XLA compiles
-            train_chunk = lowered_chunk.compile(chunk_compiler_options(cfg, options))
+            train_chunk = lowered_chunk.compile(chunk_compiler_options(options))
             mark("chunk compiled")
         pool.shutdown(wait=False)
         print(f"compiled the training chunk in {seconds['compile']:.1f} s{' (--fast-compile)' if fast_compile else ''} "

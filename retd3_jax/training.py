@@ -2,8 +2,8 @@
 
 One iteration: act in all B envs, step them, insert the B transitions into the
 replay buffer, then run `updates_per_step` gradient updates (with `overlap_learning`, the
-updates read the buffer as it was before the step, so that on a GPU they run beside the env step
-on a second stream). `train_chunk`
+updates read the buffer as it was before the step, so that nothing ties them to the env step and
+the GPU runs the two at once). `train_chunk`
 scans `steps_per_chunk` iterations and returns chunk metrics; the host only
 logs between chunks. Everything is a pytree, so seeds are one `jax.vmap` away
 and devices one `jax.shard_map` away (both in `make_multi_seed`, the shard_map
@@ -30,8 +30,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import importlib
-import math
 import operator
 from typing import Any, Callable
 
@@ -46,7 +44,6 @@ from jax.sharding import PartitionSpec as P
 from retd3_jax.agents import replay
 from retd3_jax.agents.off_policy import (
     UPDATE_SUMS,
-    zero_sums,
     AgentConfig,
     AgentState,
     act_deterministic,
@@ -54,6 +51,7 @@ from retd3_jax.agents.off_policy import (
     init_agent,
     update_many,
     update_many_sampling,
+    zero_sums,
 )
 from retd3_jax.agents.replay import ReplayBuffer, Transition
 from retd3_jax.envs.wrappers import terminated
@@ -69,8 +67,8 @@ class TrainConfig:
     updates_per_step: int = 1  # gradient updates per batched env step (i.e. per num_envs transitions)
     steps_per_chunk: int = 100  # batched env steps per train_chunk call
     # Learn beside the env step instead of after it: a step's updates sample the buffer as it was
-    # before the step's own transitions went in, so that on a GPU they can run on a second stream
-    # while the env steps (`learn_beside_env`; compile with STREAM_COMPILER_OPTIONS).
+    # before the step's own transitions went in. Then nothing orders the two, and a chunk compiled
+    # with CONCURRENT_GRAPHS runs them at once on a GPU.
     overlap_learning: bool = False
 
     def __post_init__(self):
@@ -95,67 +93,15 @@ class TrainState:
     rng: jax.Array
 
 
-# XLA runs a call marked for a GPU stream on that CUDA stream only with this option; without it
-# (and on the CPU) the call runs in line, the same numbers.
-STREAM_COMPILER_OPTIONS = {"xla_gpu_experimental_stream_annotation": True}
-LEARN_STREAM = 1
+# XLA captures runs of kernels as CUDA graphs; by default a graph runs its kernels one after the
+# other. CONCURRENT has each graph follow the data's dependencies instead, so kernels that do not
+# depend on each other (the critics', the env step's and, with overlap_learning, the learner's
+# beside the env step's) run at once. Same kernels, same numbers; 1.10-1.23 times the env steps/s
+# on an H100 (docs/benchmarks.md, "Concurrent CUDA graphs"). The CPU ignores it.
+CONCURRENT_GRAPHS = {"xla_gpu_command_buffer_scheduling_mode": "CONCURRENT"}
 
 
-def on_stream(fn: Callable, stream: int) -> Callable:
-    """`fn` as one call that XLA runs on CUDA stream `stream` (with STREAM_COMPILER_OPTIONS), beside
-    whatever does not depend on it.
-
-    Only the call carries the stream's mark. jax's compute_on("gpu_stream:N") also marks every
-    operation inside, the calls of nested jitted functions (jnp.where's, optax's) among them, and
-    XLA (jax 0.11.2) then refuses the module: a marked call inside a marked call has no stream of
-    its own. compute_on gives no scheduler hint either, and XLA's scheduler may then wait for the
-    call right where it starts; `force_delay_async` has it wait only where the results are used.
-    The call is jax's xla_metadata_call, experimental, so imported here: only overlap_learning
-    needs it, and its module has moved between jax versions.
-
-    The call returns `fn`'s results packed into one uint32 vector (every leaf must be 32 bits),
-    unpacked after it: given a tuple of results, XLA (jax 0.11.2, an H100, session 31) made each
-    of the tuple's elements an async call of its own on the stream, one more launch and wait per
-    leaf of the agent. Loops inside `fn` must not scan over arrays or stack their outputs: XLA
-    makes each such slice an async copy and then finds no stream for it ("No ExecutionStreamId
-    found"), so the module does not compile (see `off_policy.update_many_sampling`).
-    """
-    xla_metadata_call = None
-    for module in ("jax.experimental.scheduling_groups", "jax.experimental.xla_metadata", "jax._src.xla_metadata"):
-        try:
-            xla_metadata_call = getattr(importlib.import_module(module), "xla_metadata_call", None)
-        except ImportError:
-            continue
-        if xla_metadata_call is not None:
-            break
-    if xla_metadata_call is None:
-        raise RuntimeError(f"overlap_learning needs jax's xla_metadata_call, which jax {jax.__version__} lacks")
-
-    results = {}  # the structure of fn's results, recorded when the call traces fn
-
-    def packed(*args):
-        leaves, results["tree"] = jax.tree.flatten(fn(*args))
-        for leaf in leaves:
-            if jnp.dtype(leaf.dtype).itemsize != 4:
-                raise TypeError(f"on_stream packs 32-bit results only, got a {leaf.dtype} of shape {leaf.shape}")
-        results["leaves"] = [(leaf.shape, leaf.dtype) for leaf in leaves]
-        return jnp.concatenate([jax.lax.bitcast_convert_type(leaf, jnp.uint32).reshape(-1) for leaf in leaves])
-
-    call = xla_metadata_call(packed, _xla_stream_annotation=str(stream), inlineable="false",
-                             scheduler_hint="force_delay_async")
-
-    def unpacked(*args):
-        flat, leaves, start = call(*args), [], 0
-        for shape, dtype in results["leaves"]:
-            size = math.prod(shape)
-            leaves.append(jax.lax.bitcast_convert_type(flat[start:start + size].reshape(shape), dtype))
-            start += size
-        return jax.tree.unflatten(results["tree"], leaves)
-
-    return unpacked
-
-
-# What a chunk's learning adds up: update_many_sampling's sums and the number of updates.
+# What a chunk's learning adds up: the learners' sums and the number of updates.
 LEARN_SUMS = ("updates", *UPDATE_SUMS)
 
 
@@ -237,27 +183,12 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
     def no_learning(agent: AgentState, buffer: ReplayBuffer, key: jax.Array):
         return agent, zero_sums(LEARN_SUMS)
 
-    def learn_beside_env(agent: AgentState, buffer: ReplayBuffer, key: jax.Array, ready: jax.Array):
-        # Gated by a lax.cond inside the call. Its predicate stops the host until the second
-        # stream has caught up, but that measured no slower than a select (session 32: 293,692
-        # against 289,877 env steps/s, one H100), and before learning_starts nothing is computed
-        # only to be thrown away.
-        def gated(agent, buffer, key, ready):
-            def learn_now(agent):
-                return update_many_sampling(agent, lambda k: replay.sample(buffer, k, local_batch),
-                                            config.updates_per_step, key, axis_name)
-
-            def wait(agent):
-                return agent, zero_sums(UPDATE_SUMS)
-
-            learned, m = jax.lax.cond(ready, learn_now, wait, agent)
-            # The update counter stays out of the packed results: under make_multi_seed's vmap it
-            # is shared by the seeds, and packed with the per-seed leaves it would gain a seed axis.
-            return learned.replace(step=None), m
-
-        learned, sums = on_stream(gated, LEARN_STREAM)(agent, buffer, key, ready)
-        updates = jnp.where(ready, config.updates_per_step, 0)
-        return learned.replace(step=agent.step + updates), dict(sums, updates=updates.astype(jnp.float32))
+    def learn_beside_env(agent: AgentState, buffer: ReplayBuffer, key: jax.Array):
+        # Each update samples its own batch inside the loop instead of all batches being gathered
+        # first: beside the env step that measured 1.06 times as fast (session 35, one H100).
+        agent, sums = update_many_sampling(agent, lambda k: replay.sample(buffer, k, local_batch),
+                                           config.updates_per_step, key, axis_name)
+        return agent, dict(sums, updates=jnp.float32(config.updates_per_step))
 
     def iteration(carry: tuple[TrainState, dict[str, jax.Array]], _):
         ts, learn_totals = carry
@@ -272,8 +203,8 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
 
         if config.overlap_learning:
             with jax.named_scope("learn"):
-                agent, learn_sums = learn_beside_env(ts.agent, ts.buffer, learn_key,
-                                                     ready_to_learn(ts.env_steps, ts.buffer))
+                agent, learn_sums = jax.lax.cond(ready_to_learn(ts.env_steps, ts.buffer), learn_beside_env,
+                                                 no_learning, ts.agent, ts.buffer, learn_key)
         with jax.named_scope("env_step"):
             env_state = env.step(ts.env_state, action)
         with jax.named_scope("replay_insert"):

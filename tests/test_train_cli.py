@@ -185,9 +185,10 @@ def test_every_baseline_trains_end_to_end_through_train_py(algo, columns, tmp_pa
                                     "512", "--ppo-unroll-length", "16", "--logdir", str(tmp_path), "--run-name", algo])
     assert rc == 0
     assert ("(--fast-compile)" in capsys.readouterr().out) == bool(fast)
-    # init, the training chunk and the evaluation; with --fast-compile only the chunk keeps autotuning
-    chunk_options = {**runner.FAST_COMPILE_OPTIONS, **runner.STREAM_COMPILER_OPTIONS}
-    expected = ([chunk_options] + 2 * [runner.FAST_COMPILE_SIDE_OPTIONS]) if fast else 3 * [None]
+    # init, the training chunk (always with concurrent CUDA graphs) and the evaluation; with
+    # --fast-compile only the chunk keeps autotuning
+    chunk_options = {**(runner.FAST_COMPILE_OPTIONS if fast else {}), **runner.CONCURRENT_GRAPHS}
+    expected = [chunk_options] + 2 * [runner.FAST_COMPILE_SIDE_OPTIONS if fast else None]
     assert sorted(map(str, options_used)) == sorted(map(str, expected))
     run = tmp_path / algo
     with (run / "metrics.csv").open() as f:

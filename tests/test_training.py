@@ -10,9 +10,9 @@ from toy_envs import TOY_NUM_EVAL as NUM_EVAL
 from toy_envs import count_primitive, primitive_eqns, toy_point_mass, toy_train_config
 
 from retd3_jax.agents import AgentConfig, replay
-from retd3_jax.agents.off_policy import update_many
+from retd3_jax.agents.off_policy import update_many_sampling
 from retd3_jax.training import (
-    STREAM_COMPILER_OPTIONS,
+    CONCURRENT_GRAPHS,
     TrainConfig,
     evaluate,
     make_evaluate,
@@ -20,7 +20,6 @@ from retd3_jax.training import (
     make_multi_seed_evaluate,
     make_pure_train_fns,
     make_train_fns,
-    on_stream,
     over_seeds,
 )
 
@@ -159,37 +158,19 @@ def test_learning_pauses_until_the_buffer_refills_after_a_resume_without_it(run)
 
 def test_overlapped_learning_trains_from_the_buffer_as_it_was_before_the_step(run):
     """overlap_learning: a step's updates sample the buffer before the step's transitions go in (so
-    that on a GPU they can run beside the env step), learning starts one step later, it still
-    learns, and the only stream-annotated operation is the call around the updates."""
+    that nothing orders them after the env step, and a GPU's concurrent graphs run the two at once),
+    learning starts one step later, and it still learns."""
     config = dataclasses.replace(CONFIG, overlap_learning=True)
     init, train_chunk = make_train_fns(POINT_MASS, config)
     ts = init(jax.random.PRNGKey(0))
-    lowered = train_chunk.lower(ts)
-    annotated = [line for line in lowered.as_text().splitlines() if "_xla_stream_annotation" in line]
-    assert len(annotated) == 1 and " = call @" in annotated[0]
-    assert 'scheduler_hint = "force_delay_async"' in annotated[0]
-    # What XLA on a GPU needs of the call (session 31, jax 0.11.2): one result, not a tuple of them,
-    # and no loop inside that slices a scanned array or stacks its outputs.
-    chunk_jaxpr = jax.make_jaxpr(train_chunk)(ts).jaxpr
-    (call,) = primitive_eqns(chunk_jaxpr, "xla_metadata_call")
-    assert [v.aval.dtype for v in call.outvars] == [jnp.uint32]
     # Learning is gated by a cond, so nothing is computed before it starts, and it stays a cond
     # under make_multi_seed's vmap (the counters are unbatched), which would otherwise run both branches.
     init_seeds, chunk_seeds = make_multi_seed(POINT_MASS, config)
-    seeds_jaxpr = jax.make_jaxpr(chunk_seeds)(init_seeds(jnp.stack([jax.random.PRNGKey(0)] * 2))).jaxpr
-    for stream_call in (call, *primitive_eqns(seeds_jaxpr, "xla_metadata_call")):
-        assert "cond" in [e.primitive.name for e in stream_call.params["jaxpr"].jaxpr.eqns]
-    scans = primitive_eqns(call.params["jaxpr"].jaxpr, "scan")
-    assert scans
-    for scan in scans:
-        assert len(scan.invars) == scan.params["num_consts"] + scan.params["num_carry"]
-        assert len(scan.outvars) == scan.params["num_carry"]
-    # Nor may the chunk stack the call's results per step: XLA starts those stacking copies early
-    # and drags the wait for the call along. The chunk scan stacks only the env's per-step sums.
-    (chunk_scan,) = [e for e in primitive_eqns(chunk_jaxpr, "scan") if e.params["length"] == config.steps_per_chunk]
-    env_sums = 2 + len(ts.env_state.info["episode_metrics"]) + len(ts.env_state.metrics)
-    assert len(chunk_scan.outvars) - chunk_scan.params["num_carry"] == env_sums
-    compiled = lowered.compile(STREAM_COMPILER_OPTIONS)  # accepted where there is no GPU, and ignored
+    for chunk, state in ((train_chunk, ts), (chunk_seeds, init_seeds(jnp.stack([jax.random.PRNGKey(0)] * 2)))):
+        conds = primitive_eqns(jax.make_jaxpr(chunk)(state).jaxpr, "cond")
+        learners = [c for c in conds if any(primitive_eqns(b.jaxpr, "scan") for b in c.params["branches"])]
+        assert len(learners) == 1
+    compiled = train_chunk.lower(ts).compile(CONCURRENT_GRAPHS)  # XLA checks the option's name and value
     history = []
     for _ in range(NUM_CHUNKS):
         ts, m = compiled(ts)
@@ -209,9 +190,10 @@ def test_overlapped_learning_trains_from_the_buffer_as_it_was_before_the_step(ru
     learn_key = jax.random.split(start.rng, 4)[3]  # the iteration's split: rng, noise, uniform, learn
 
     def updated_from(buffer):
-        keys = jax.random.split(learn_key, CONFIG.updates_per_step)
-        batches = jax.vmap(lambda k: replay.sample(buffer, k, CONFIG.agent.batch_size))(keys)
-        return update_many(start.agent, batches)[0].critic_params
+        def sample(k):
+            return replay.sample(buffer, k, CONFIG.agent.batch_size)
+
+        return update_many_sampling(start.agent, sample, CONFIG.updates_per_step, learn_key)[0].critic_params
 
     assert int(stepped.buffer.size) == int(start.buffer.size) + CONFIG.num_envs
     got = jax.tree.leaves(stepped.agent.critic_params)
@@ -219,19 +201,6 @@ def test_overlapped_learning_trains_from_the_buffer_as_it_was_before_the_step(ru
         np.testing.assert_allclose(g, want, rtol=1e-5, atol=1e-6)
     after_insert = jax.tree.leaves(updated_from(stepped.buffer))  # what the plain loop would learn from
     assert max(float(np.max(np.abs(g - w))) for g, w in zip(got, after_insert)) > 1e-4
-
-
-def test_on_stream_returns_fn_results_exactly_and_refuses_what_it_cannot_pack():
-    def fn(x, n):
-        return {"x": x * 2.0, "n": n + 1, "key": jax.random.split(jax.random.PRNGKey(0))}, jnp.float32(-0.0)
-
-    x, n = jnp.array([[1.5, jnp.nan], [jnp.inf, -3.0]]), jnp.int32(-7)
-    got = jax.jit(on_stream(fn, 1))(x, n)
-    jax.tree.map(lambda g, w: np.testing.assert_array_equal(g, w), got, fn(x, n))
-    assert jax.tree.map(lambda a: (a.shape, a.dtype), got) == jax.tree.map(lambda a: (a.shape, a.dtype), fn(x, n))
-    assert np.signbit(got[1])
-    with pytest.raises(TypeError, match="32-bit"):
-        jax.jit(on_stream(lambda x: x.astype(jnp.float16), 1))(x)
 
 
 def test_multi_seed_vmapped_run_matches_single_seed(run):

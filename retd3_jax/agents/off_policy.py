@@ -301,10 +301,8 @@ def update_many_sampling(
     """`count` updates as `update_many` groups them, update k training on `sample_batch(fold_in(key, k))`
     and drawing its own random numbers; the metrics summed over the updates, not stacked.
 
-    For a learner that runs as one call on a second GPU stream (`training.on_stream`): nothing is
-    scanned over or stacked, because XLA (jax 0.11.2) turns a loop's slice of a scanned array into
-    an async copy of its own, and cannot give a stream to an async op inside such a call ("No
-    ExecutionStreamId found"). Sampling in the loop gathers, which XLA leaves as it is.
+    For learning beside the env step (`TrainConfig.overlap_learning`), where it measured faster
+    than gathering every batch first and scanning over them (session 35, one H100).
     actor_loss sums the actor updates' losses; actor_updates counts them.
     """
     cfg = state.config
