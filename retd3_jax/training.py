@@ -96,8 +96,9 @@ class TrainState:
 # XLA captures runs of kernels as CUDA graphs; by default a graph runs its kernels one after the
 # other. CONCURRENT has each graph follow the data's dependencies instead, so kernels that do not
 # depend on each other (the critics', the env step's and, with overlap_learning, the learner's
-# beside the env step's) run at once. Same kernels, same numbers; 1.10-1.23 times the env steps/s
-# on an H100 (docs/benchmarks.md, "Concurrent CUDA graphs"). The CPU ignores it.
+# beside the env step's) run at once. Same kernels, same numbers: 1.14 times the env steps/s of
+# RE-TD3 and PPO on an H100, and 1.21-1.23 times with overlap_learning (docs/benchmarks.md,
+# "Concurrent CUDA graphs"). The CPU ignores it.
 CONCURRENT_GRAPHS = {"xla_gpu_command_buffer_scheduling_mode": "CONCURRENT"}
 
 
@@ -233,9 +234,7 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
                             for k, v in env_state.info["episode_metrics"].items()}
             step_means = {f"step/{k}": jnp.mean(v) for k, v in env_state.metrics.items()}
             sums = {"reward": jnp.sum(env_state.reward), "episodes": jnp.sum(ended), **episode_sums, **step_means}
-            # The learner's sums are added up in the carry rather than stacked per step: stacking is
-            # an async copy on a GPU, and XLA's scheduler starts those as early as it can, which
-            # would drag the wait for an overlapped learner up to right after its start.
+            # The learner's sums are added up in the carry: the chunk reports only their totals.
             learn_totals = {k: learn_totals[k] + learn_sums[k] for k in LEARN_SUMS}
         return (TrainState(agent, buffer, env_state, env_steps, rng), learn_totals), sums
 
