@@ -27,6 +27,7 @@
 #   xla_prof       bench.compile_time with XLA's pass and compiler timers logged (--fast-compile's
 #                  option as XLA_FLAGS), summed for the chunk by bench.xla_pass_times
 #   brax_sac       bench.brax_peer --algo sac at issue 6's matched settings, 5M steps
+#   brax_sac_conc  the same with XLA_FLAGS giving Brax the concurrent CUDA graphs our chunks compile with
 #   ours_retd3, ours_td3, ours_sac   bench/train_throughput.py at the same settings, 2M steps
 #   ct_default     bench.compile_time (compile and run times of init, the chunk, the evaluation)
 #   ct_cmdbuf_while  the same with XLA's command buffers (CUDA graphs) extended to while loops and
@@ -123,6 +124,8 @@ if compgen -G "/tmp/hlo_overlap$TAG/*after_optimizations.txt" >/dev/null; then  
 fi
 BRAX_SAC=("$PY" -m bench.brax_peer --algo sac --num-envs 4096 --batch-size 4096 --updates-per-step 16)  # issue 6's matched settings
 stage brax_sac "${BRAX_SAC[@]}" --total-steps 5e6 --num-evals 10 --json "$R/brax_sac.json"
+stage brax_sac_conc env XLA_FLAGS=--xla_gpu_command_buffer_scheduling_mode=CONCURRENT \
+  "${BRAX_SAC[@]}" --total-steps 5e6 --num-evals 10 --json "$R/brax_sac_conc.json"
 for algo in retd3 td3 sac; do
   stage "ours_$algo" "$PY" bench/train_throughput.py --algo "$algo" --num-envs 4096 --total-steps 2000000 \
     --eval-every 1000000 --json "$R/ours_$algo.json"
