@@ -16,7 +16,8 @@ median time. Peak device memory is `memory_stats()["peak_bytes_in_use"]` where t
 
 Extras (off unless asked): `--variant-envs N` times raw mjx.step at N envs for solver-option variants
 set on the loaded MjModel (integrator, iterations/ls_iterations, joint limits; the model files are
-not touched); `--profile-envs N` times ablations of the env step at N envs to locate an env/raw gap.
+not touched), and the shipped model stepped as the env steps it (`bounded_loop`: MJX's solver loop
+as guarded iterations, which the "raw" column does not have); `--profile-envs N` times ablations of the env step at N envs to locate an env/raw gap.
 
   python -m bench.env_throughput --num-envs 1024 4096 16384 --steps 100 --repeats 5 --json out.json
   python -m bench.env_throughput --num-envs 8 --steps 5 --repeats 1 --fast-compile --json t.json  # CPU smoke
@@ -48,6 +49,7 @@ from mujoco import mjx
 
 from retd3_jax import envs, robot
 from retd3_jax.envs import laikago as laikago_module
+from retd3_jax.envs.bounded_solver import fixed_trip_step
 
 # Solver-option variants for raw mjx.step, applied to a freshly loaded MjModel. "baseline" is the
 # scene as shipped (implicitfast, iterations 2, ls_iterations 6, joint limits on).
@@ -57,6 +59,9 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "iter1_ls4": {"iterations": 1, "ls_iterations": 4},
     "iter4_ls10": {"iterations": 4, "ls_iterations": 10},
     "no_joint_limits": {"joint_limits": False},
+    # The shipped options, stepped the way the env steps them: the solver's loop as guarded
+    # iterations (retd3_jax/envs/bounded_solver.py), the ceiling the env now compares with.
+    "bounded_loop": {"bounded_loop": True},
 }
 
 
@@ -129,10 +134,12 @@ def make_env_rollout(env, steps: int, actions: str) -> Callable:
     return rollout
 
 
-def make_raw_rollout(mx: mjx.Model, steps: int, substeps: int) -> Callable:
+def make_raw_rollout(mx: mjx.Model, steps: int, substeps: int, bounded_loop: bool = False) -> Callable:
+    physics_step = fixed_trip_step(mx) if bounded_loop else (lambda d: mjx.step(mx, d))
+
     def control_step(data):
         def substep(d, _):
-            return mjx.step(mx, d), None
+            return physics_step(d), None
 
         data, _ = jax.lax.scan(substep, data, None, length=substeps)
         return data
@@ -391,12 +398,14 @@ def main(argv=None) -> dict[str, Any]:
         b = args.variant_envs
         keys = jax.ShapeDtypeStruct((b, 2), jnp.uint32)
         for name, opts in VARIANTS.items():
+            opts = dict(opts)
+            bounded_loop = opts.pop("bounded_loop", False)
             m = load_model(opts)
             mx = mjx.put_model(m, impl="jax")
             init = make_raw_init(m, mx)
             variant_models[name] = m
             new["vinit", name] = Job(f"variant init {name}", init, (keys,))
-            new["var", name] = Job(f"variant {name}", make_raw_rollout(mx, args.steps, substeps),
+            new["var", name] = Job(f"variant {name}", make_raw_rollout(mx, args.steps, substeps, bounded_loop),
                                    (jax.eval_shape(init, keys),), donate=(0,))
         return new
 

@@ -31,6 +31,7 @@ from ml_collections import config_dict
 from mujoco import mjx
 
 from retd3_jax import robot
+from retd3_jax.envs.bounded_solver import fixed_trip_step
 
 METRIC_NAMES = robot.METRIC_NAMES
 
@@ -136,6 +137,8 @@ class LaikagoWalk(Env):
         mj_model.opt.timestep = cfg.sim_dt
         self.mj_model = mj_model
         self._mjx_model = mjx.put_model(mj_model, impl="jax")
+        # The same physics as mjx.step, without the solver's host round trips on a GPU.
+        self._mjx_step = fixed_trip_step(self._mjx_model)
         self._n_substeps = int(cfg.n_substeps)
 
         home = mj_model.key("home")
@@ -252,7 +255,7 @@ class LaikagoWalk(Env):
         def substep(carry, _):
             data, energy = carry
             joint_velocity = data.qvel[6:]
-            data = mjx.step(self._mjx_model, data)
+            data = self._mjx_step(data)
             energy = energy + jnp.sum(jnp.abs(data.actuator_force * joint_velocity)) * dt
             return (data, energy), None
 

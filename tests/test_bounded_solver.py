@@ -1,0 +1,84 @@
+"""The env's MJX step with the solver's while loop unrolled into guarded iterations
+(retd3_jax/envs/bounded_solver.py): the same results as the loop, and no loop left."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import mujoco
+import numpy as np
+import pytest
+from jax import lax
+from mujoco import mjx
+
+from retd3_jax import robot
+from retd3_jax.envs.bounded_solver import count_while_loops, fixed_trip_step, with_bounded_loop
+
+
+def _double_until(x, limit):
+    """Doubles x until it passes limit: a loop whose trip count depends on the data."""
+    return lax.while_loop(lambda c: c[0] < limit, lambda c: (c[0] * 2.0, c[1] + 1), (x, 0))
+
+
+def test_bounded_loop_matches_the_while_loop_under_vmap_with_per_env_trip_counts():
+    starts = jnp.array([1.0, 3.0, 9.0, 20.0, 0.7])  # 5, 3, 2, 1 and 5 doublings to pass 17
+    looped = jax.vmap(_double_until, in_axes=(0, None))(starts, 17.0)
+    bounded_fn = with_bounded_loop(_double_until, bound=5)
+    bounded = jax.jit(jax.vmap(bounded_fn, in_axes=(0, None)))(starts, 17.0)
+    np.testing.assert_array_equal(bounded[0], looped[0])
+    np.testing.assert_array_equal(bounded[1], looped[1])
+    np.testing.assert_array_equal(looped[1], [5, 3, 1, 0, 5])
+    assert count_while_loops(jax.make_jaxpr(jax.vmap(bounded_fn, in_axes=(0, None)))(starts, 17.0).jaxpr) == 0
+
+
+def test_a_bound_below_the_trip_count_cuts_the_loop_short():
+    # The caller vouches for the bound; this is what a wrong one does.
+    x, trips = with_bounded_loop(_double_until, bound=2)(1.0, 17.0)
+    assert (float(x), int(trips)) == (4.0, 2)
+
+
+def test_more_than_one_loop_or_a_nested_loop_is_refused():
+    def two_loops(x):
+        return _double_until(_double_until(x, 5.0)[0], 50.0)
+
+    def nested(x):
+        return jax.jit(_double_until)(x, 5.0)
+
+    for fn in (two_loops, nested):
+        with pytest.raises(NotImplementedError, match="while loops"):
+            with_bounded_loop(fn, bound=8)(1.0)
+
+
+def _random_states(mx: mjx.Model, m: mujoco.MjModel, n: int) -> mjx.Data:
+    home = jnp.asarray(m.key("home").qpos)
+
+    def one(key):
+        k_joints, k_vel = jax.random.split(key)
+        qpos = home.at[7:].add(jax.random.uniform(k_joints, (12,), minval=-0.2, maxval=0.2)).at[2].add(-0.02)
+        return mjx.make_data(mx).replace(qpos=qpos, qvel=0.3 * jax.random.normal(k_vel, (m.nv,)), ctrl=home[7:])
+
+    return jax.vmap(one)(jax.random.split(jax.random.PRNGKey(0), n))
+
+
+@pytest.mark.parametrize("iterations", [2, 1])  # 2: the shipped model; 1: MJX has no loop to bound
+def test_fixed_trip_step_is_mjx_step(iterations):
+    m = mujoco.MjModel.from_xml_path(str(robot.SCENE_XML))
+    m.opt.iterations = iterations
+    mx = mjx.put_model(m, impl="jax")
+    data = _random_states(mx, m, 16)  # falling onto the floor from a random pose: contacts from the first steps
+    reference_step = jax.jit(jax.vmap(lambda d: mjx.step(mx, d)))
+    bounded_step = jax.jit(jax.vmap(fixed_trip_step(mx)))
+
+    assert count_while_loops(jax.make_jaxpr(jax.vmap(lambda d: mjx.step(mx, d)))(data).jaxpr) == (iterations > 1)
+    assert count_while_loops(jax.make_jaxpr(jax.vmap(fixed_trip_step(mx)))(data).jaxpr) == 0
+
+    one_ref, one_bounded = reference_step(data), bounded_step(data)
+    ref, bounded = data, data
+    for _ in range(20):
+        ref, bounded = reference_step(ref), bounded_step(bounded)
+    assert np.abs(np.asarray(one_ref.qfrc_constraint)).max() > 1.0  # the solver had contacts to solve
+    for name in ("qacc", "qfrc_constraint"):  # one step: float rounding only
+        scale = np.abs(np.asarray(getattr(one_ref, name))).max()
+        np.testing.assert_allclose(getattr(one_bounded, name), getattr(one_ref, name), rtol=0, atol=1e-5 * scale)
+    for name in ("qpos", "qvel"):  # 20 steps of contact dynamics let that rounding grow a little
+        np.testing.assert_allclose(getattr(bounded, name), getattr(ref, name), rtol=0, atol=1e-3)
