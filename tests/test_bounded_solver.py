@@ -60,16 +60,22 @@ def _random_states(mx: mjx.Model, m: mujoco.MjModel, n: int) -> mjx.Data:
     return jax.vmap(one)(jax.random.split(jax.random.PRNGKey(0), n))
 
 
-@pytest.mark.parametrize("iterations", [2, 1])  # 2: the shipped model; 1: MJX has no loop to bound
-def test_fixed_trip_step_is_mjx_step(iterations):
+def _model(iterations: int | None = None) -> tuple[mujoco.MjModel, mjx.Model]:
+    """The shipped model, or with another solver iteration count."""
     m = mujoco.MjModel.from_xml_path(str(robot.SCENE_XML))
-    m.opt.iterations = iterations
-    mx = mjx.put_model(m, impl="jax")
+    if iterations is not None:
+        m.opt.iterations = iterations
+    return m, mjx.put_model(m, impl="jax")
+
+
+def test_fixed_trip_step_is_mjx_step():
+    m, mx = _model()
+    assert m.opt.iterations == 2  # a loop of more than one iteration to bound
     data = _random_states(mx, m, 16)  # falling onto the floor from a random pose: contacts from the first steps
     reference_step = jax.jit(jax.vmap(lambda d: mjx.step(mx, d)))
     bounded_step = jax.jit(jax.vmap(fixed_trip_step(mx)))
 
-    assert count_while_loops(jax.make_jaxpr(jax.vmap(lambda d: mjx.step(mx, d)))(data).jaxpr) == (iterations > 1)
+    assert count_while_loops(jax.make_jaxpr(jax.vmap(lambda d: mjx.step(mx, d)))(data).jaxpr) == 1
     assert count_while_loops(jax.make_jaxpr(jax.vmap(fixed_trip_step(mx)))(data).jaxpr) == 0
 
     one_ref, one_bounded = reference_step(data), bounded_step(data)
@@ -82,3 +88,14 @@ def test_fixed_trip_step_is_mjx_step(iterations):
         np.testing.assert_allclose(getattr(one_bounded, name), getattr(one_ref, name), rtol=0, atol=1e-5 * scale)
     for name in ("qpos", "qvel"):  # 20 steps of contact dynamics let that rounding grow a little
         np.testing.assert_allclose(getattr(bounded, name), getattr(ref, name), rtol=0, atol=1e-3)
+
+
+def test_fixed_trip_step_passes_a_loopless_solver_through():
+    # With 1 iteration MJX runs the solver's body once, without a loop: nothing to bound, and the
+    # traced program must be mjx.step's own, equation for equation.
+    m, mx = _model(1)
+    data = mjx.make_data(mx)
+    reference = jax.make_jaxpr(lambda d: mjx.step(mx, d))(data).jaxpr
+    bounded = jax.make_jaxpr(fixed_trip_step(mx))(data).jaxpr
+    assert count_while_loops(reference) == 0
+    assert [e.primitive for e in bounded.eqns] == [e.primitive for e in reference.eqns]
