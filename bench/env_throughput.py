@@ -17,7 +17,8 @@ median time. Peak device memory is `memory_stats()["peak_bytes_in_use"]` where t
 Extras (off unless asked): `--variant-envs N` times raw mjx.step at N envs for solver-option variants
 set on the loaded MjModel (integrator, iterations/ls_iterations, joint limits; the model files are
 not touched), and the shipped model stepped as the env steps it (`bounded_loop`: MJX's solver loop
-as guarded iterations, which the "raw" column does not have); `--profile-envs N` times ablations of the env step at N envs to locate an env/raw gap.
+as guarded iterations, which the "raw" column does not have); `--profile-envs N` times ablations
+of the env step at N envs to locate an env/raw gap.
 
   python -m bench.env_throughput --num-envs 1024 4096 16384 --steps 100 --repeats 5 --json out.json
   python -m bench.env_throughput --num-envs 8 --steps 5 --repeats 1 --fast-compile --json t.json  # CPU smoke

@@ -10,8 +10,8 @@ That loop never runs more than `model.opt.iterations` times: its predicate is fa
 iteration count reaches it. `fixed_trip_step` traces `mjx.step` and runs that one `while` as
 `iterations` copies of its body, each followed by a select that keeps the state of every env whose
 predicate was already false. A vmapped `while_loop` treats its finished envs the same way, so the
-results agree to float rounding (tests/test_bounded_solver.py), and nothing goes to the host. What it costs:
-once every env has converged, the copies left still run, where the loop would have stopped.
+results agree to float rounding (tests/test_bounded_solver.py), and nothing goes to the host. What
+it costs: once every env has converged, the copies left still run, where the loop would have stopped.
 """
 
 from __future__ import annotations
