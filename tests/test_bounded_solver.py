@@ -10,9 +10,10 @@ import numpy as np
 import pytest
 from jax import lax
 from mujoco import mjx
+from toy_envs import count_primitive
 
 from retd3_jax import robot
-from retd3_jax.envs.bounded_solver import count_while_loops, fixed_trip_step, with_bounded_loop
+from retd3_jax.envs.bounded_solver import fixed_trip_step, with_bounded_loop
 
 
 def _double_until(x, limit):
@@ -28,7 +29,7 @@ def test_bounded_loop_matches_the_while_loop_under_vmap_with_per_env_trip_counts
     np.testing.assert_array_equal(bounded[0], looped[0])
     np.testing.assert_array_equal(bounded[1], looped[1])
     np.testing.assert_array_equal(looped[1], [5, 3, 1, 0, 5])
-    assert count_while_loops(jax.make_jaxpr(jax.vmap(bounded_fn, in_axes=(0, None)))(starts, 17.0).jaxpr) == 0
+    assert count_primitive(jax.make_jaxpr(jax.vmap(bounded_fn, in_axes=(0, None)))(starts, 17.0).jaxpr, "while") == 0
 
 
 def test_a_bound_below_the_trip_count_cuts_the_loop_short():
@@ -75,8 +76,8 @@ def test_fixed_trip_step_is_mjx_step():
     reference_step = jax.jit(jax.vmap(lambda d: mjx.step(mx, d)))
     bounded_step = jax.jit(jax.vmap(fixed_trip_step(mx)))
 
-    assert count_while_loops(jax.make_jaxpr(jax.vmap(lambda d: mjx.step(mx, d)))(data).jaxpr) == 1
-    assert count_while_loops(jax.make_jaxpr(jax.vmap(fixed_trip_step(mx)))(data).jaxpr) == 0
+    assert count_primitive(jax.make_jaxpr(jax.vmap(lambda d: mjx.step(mx, d)))(data).jaxpr, "while") == 1
+    assert count_primitive(jax.make_jaxpr(jax.vmap(fixed_trip_step(mx)))(data).jaxpr, "while") == 0
 
     one_ref, one_bounded = reference_step(data), bounded_step(data)
     ref, bounded = data, data
@@ -97,5 +98,5 @@ def test_fixed_trip_step_passes_a_loopless_solver_through():
     data = mjx.make_data(mx)
     reference = jax.make_jaxpr(lambda d: mjx.step(mx, d))(data).jaxpr
     bounded = jax.make_jaxpr(fixed_trip_step(mx))(data).jaxpr
-    assert count_while_loops(reference) == 0
+    assert count_primitive(reference, "while") == 0
     assert [e.primitive for e in bounded.eqns] == [e.primitive for e in reference.eqns]

@@ -11,6 +11,8 @@ import jax.numpy as jnp
 import numpy as np
 from brax.envs.base import Env, State
 
+from retd3_jax.envs.bounded_solver import primitive_eqns  # noqa: F401  # re-exported for the tests
+
 
 class PointMass(Env):
     """Steer a point in the plane to a goal.
@@ -95,20 +97,6 @@ def toy_point_mass():
     base = PointMass()
     # A new start and goal every episode: with fixed ones each env would learn its own single goal.
     return base, wrap_for_training(base, TOY_EPISODE_LENGTH, start_states="fresh")
-
-
-def primitive_eqns(jaxpr, name: str) -> list:
-    """The equations of a primitive in a jaxpr, nested jaxprs (scan bodies, cond branches, jit) included."""
-    found = []
-    for eqn in jaxpr.eqns:
-        if eqn.primitive.name == name:
-            found.append(eqn)
-        for param in eqn.params.values():
-            for sub in param if isinstance(param, (list, tuple)) else [param]:
-                sub = getattr(sub, "jaxpr", sub)
-                if hasattr(sub, "eqns"):
-                    found += primitive_eqns(sub, name)
-    return found
 
 
 def count_primitive(jaxpr, name: str) -> int:

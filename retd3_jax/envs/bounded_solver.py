@@ -25,19 +25,18 @@ from jax.extend.core import Literal
 from mujoco import mjx
 
 
-def _sub_jaxprs(params: dict):
-    for value in params.values():
-        for item in value if isinstance(value, (tuple, list)) else (value,):
-            if hasattr(item, "jaxpr") and hasattr(item.jaxpr, "eqns"):
-                yield item.jaxpr
-            elif hasattr(item, "eqns"):
-                yield item
-
-
-def count_while_loops(jaxpr) -> int:
-    """`while` primitives in jaxpr and every jaxpr nested in it (a `scan` is its own primitive)."""
-    return sum((eqn.primitive is lax.while_p) + sum(count_while_loops(sub) for sub in _sub_jaxprs(eqn.params))
-               for eqn in jaxpr.eqns)
+def primitive_eqns(jaxpr, name: str) -> list:
+    """The equations of a primitive in a jaxpr, nested jaxprs (scan bodies, cond branches, jit) included."""
+    found = []
+    for eqn in jaxpr.eqns:
+        if eqn.primitive.name == name:
+            found.append(eqn)
+        for param in eqn.params.values():
+            for sub in param if isinstance(param, (list, tuple)) else [param]:
+                sub = getattr(sub, "jaxpr", sub)
+                if hasattr(sub, "eqns"):
+                    found += primitive_eqns(sub, name)
+    return found
 
 
 def _guarded_iterations(params: dict, args: list, bound: int) -> list:
@@ -60,10 +59,11 @@ def with_bounded_loop(fn: Callable[..., Any], bound: int) -> Callable[..., Any]:
         closed, out_shape = jax.make_jaxpr(fn, return_shape=True)(*args)
         jaxpr = closed.jaxpr
         top_level = sum(eqn.primitive is lax.while_p for eqn in jaxpr.eqns)
-        if top_level > 1 or count_while_loops(jaxpr) != top_level:
+        loops = len(primitive_eqns(jaxpr, lax.while_p.name))  # a scan is a primitive of its own
+        if top_level > 1 or loops != top_level:
             raise NotImplementedError(
-                f"{getattr(fn, '__name__', fn)} has {count_while_loops(jaxpr)} while loops ({top_level} at its "
-                "top level); with_bounded_loop bounds one top-level loop only")
+                f"{getattr(fn, '__name__', fn)} has {loops} while loops ({top_level} at its top level); "
+                "with_bounded_loop bounds one top-level loop only")
 
         values = dict(zip(jaxpr.constvars, closed.consts))
         values.update(zip(jaxpr.invars, jax.tree.leaves(args)))
