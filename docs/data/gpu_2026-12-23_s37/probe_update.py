@@ -1,8 +1,9 @@
 """Session 37 probe: where an RE-TD3 update's kernel time goes, and bias-gradient variants.
 
-For each variant: compile 16 RE-TD3 updates (bench.update_cost's `ours`), time 5 calls, profile one,
+For each variant: compile 16 RE-TD3 updates (bench.update_cost's `ours`), time 7 calls, profile one,
 and print the costliest kernels; for the baseline, also the HLO of those fusions.
 """
+import contextlib
 import json
 import os
 import re
@@ -19,7 +20,7 @@ from bench import update_cost
 from bench.profile_chunk import read_trace_events
 
 ORIG_DENSE = nn.Dense
-BATCH = int(__import__("os").environ.get("BATCH", 4096))
+BATCH = int(os.environ.get("BATCH", 4096))
 
 
 def make_add_bias(kind):
@@ -104,16 +105,10 @@ def profile(compiled, state, batches, label, out):
 def run_variant(label, out, make, precision=None, show_hlo=False):
     state, run = make()
     batches = update_cost.random_batches(jax.random.PRNGKey(1), 16, BATCH)
-    ctx = jax.default_matmul_precision(precision) if precision else None
-    if ctx:
-        ctx.__enter__()
-    try:
+    with jax.default_matmul_precision(precision) if precision else contextlib.nullcontext():
         t0 = time.perf_counter()
         compiled = jax.jit(run).lower(state, batches).compile()
         compile_s = time.perf_counter() - t0
-    finally:
-        if ctx:
-            ctx.__exit__(None, None, None)
     jax.block_until_ready(compiled(state, batches))
     times = []
     for _ in range(7):
