@@ -42,6 +42,10 @@ def single(args) -> dict:
         overrides["env"] = {"episode_length": args.episode_length}
     if args.hidden:
         overrides["hidden"] = args.hidden
+    if args.batch_size:
+        overrides["batch_size"] = args.batch_size
+    if args.updates_per_step:
+        overrides["updates_per_step"] = args.updates_per_step
     if args.overlap_learning:
         overrides["overlap_learning"] = True
     cfg = runner.resolve_config(overrides)
@@ -88,6 +92,8 @@ def main() -> None:
     p.add_argument("--buffer-size", type=int, default=None)
     p.add_argument("--episode-length", type=int, default=None, help="shorter episodes for toy runs")
     p.add_argument("--hidden", type=int, nargs="+", default=None)
+    p.add_argument("--batch-size", type=int, default=None, help="train.py --batch-size (default: the preset's)")
+    p.add_argument("--updates-per-step", type=int, default=None, help="train.py --updates-per-step (default: the preset's)")
     p.add_argument("--fast-compile", action="store_true", help="train.py --fast-compile")
     p.add_argument("--overlap-learning", action="store_true", help="train.py --overlap-learning")
     p.add_argument("--json", default=None)
@@ -137,6 +143,10 @@ def _child_argv(n: int, args) -> list[str]:
         cmd += ["--episode-length", str(args.episode_length)]
     if args.hidden:
         cmd += ["--hidden", *map(str, args.hidden)]
+    if args.batch_size:
+        cmd += ["--batch-size", str(args.batch_size)]
+    if args.updates_per_step:
+        cmd += ["--updates-per-step", str(args.updates_per_step)]
     if args.fast_compile:
         cmd += ["--fast-compile"]
     if args.overlap_learning:

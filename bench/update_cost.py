@@ -50,7 +50,7 @@ def random_batches(key: jax.Array, updates: int, batch_size: int) -> dict:
 
 
 def ours(algo: str, n_critics: int | None, batch_size: int, hidden: tuple[int, ...], auto_alpha: bool = False,
-         per_update_cond: bool = False, unroll: int = 1, predraw: bool = True):
+         per_update_cond: bool = False, unroll: int = 1, predraw: bool = True, unroll_critics: bool = False):
     """(state, run) with run(state, batches) -> state after all the updates, as training does."""
     from retd3_jax import runner
     from retd3_jax.agents import off_policy
@@ -64,7 +64,8 @@ def ours(algo: str, n_critics: int | None, batch_size: int, hidden: tuple[int, .
     def run(state, batches):
         if per_update_cond:  # how training ran them before update_many: a lax.cond in every update
             return jax.lax.scan(lambda s, b: (off_policy.update(s, Transition(**b))[0], None), state, batches)[0]
-        return off_policy.update_many(state, Transition(**batches), unroll=unroll, predraw=predraw)[0]
+        return off_policy.update_many(state, Transition(**batches), unroll=unroll, predraw=predraw,
+                                      unroll_critics=unroll_critics)[0]
 
     return state, run
 
@@ -162,6 +163,8 @@ def time_learner(state, run, batches, repeats: int) -> dict:
 
 LEARNERS = {
     "retd3": lambda a: ours("retd3", a.n_critics, a.batch_size, a.hidden, unroll=a.unroll),
+    "retd3_unrolled_critics": lambda a: ours("retd3", a.n_critics, a.batch_size, a.hidden, unroll=a.unroll,
+                                             unroll_critics=True),
     "retd3_per_update_cond": lambda a: ours("retd3", a.n_critics, a.batch_size, a.hidden, per_update_cond=True),
     "retd3_draw_in_loop": lambda a: ours("retd3", a.n_critics, a.batch_size, a.hidden, unroll=a.unroll, predraw=False),
     "sac_draw_in_loop": lambda a: ours("sac", None, a.batch_size, a.hidden, unroll=a.unroll, predraw=False),

@@ -440,6 +440,9 @@ def test_update_many_equals_one_update_after_another(algo, n, count):
     assert np.sum(metrics["actor_updated"]) == count // state.config.policy_delay
     drawn_inside, _ = jax.jit(functools.partial(off_policy.update_many, predraw=False))(state, stacked)
     tree_allclose(drawn_inside, got, rtol=1e-5, atol=1e-6)
+    unrolled, unrolled_metrics = jax.jit(functools.partial(off_policy.update_many, unroll_critics=True))(state, stacked)
+    tree_allclose(unrolled, got, rtol=1e-5, atol=1e-6)
+    tree_allclose(unrolled_metrics, metrics, rtol=1e-5, atol=1e-6)
 
 
 @pytest.mark.parametrize("algo, n, count", [("retd3", 4, 6), ("td3", 2, 6), ("ddpg", 1, 3), ("sac", 2, 4)])

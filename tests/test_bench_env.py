@@ -163,9 +163,11 @@ def test_train_throughput_toy_cpu(tmp_path):
     root = BENCH.parent.parent
     subprocess.run([sys.executable, str(root / "bench" / "train_throughput.py"), "--algo", "td3", "--num-envs", "8",
                     "--total-steps", "512", "--eval-every", "256", "--eval-episodes", "1", "--buffer-size", "2048",
-                    "--episode-length", "50", "--hidden", "16", "16", "--json", str(out)], check=True, cwd=root)
+                    "--episode-length", "50", "--hidden", "16", "16", "--batch-size", "24", "--updates-per-step", "6",
+                    "--json", str(out)], check=True, cwd=root)
     (r,) = json.loads(out.read_text())
     assert r["algo"] == "td3" and r["num_envs"] == 8 and r["total_steps"] >= 512
+    assert (r["batch_size"], r["updates_per_step"]) == (24, 6)  # the flags reach the run, not the preset's
     for key in ("env_steps_per_s", "s_per_1M_steps", "wall_clock_s", "compile_s"):
         assert _positive(r[key]), key
     assert math.isfinite(r["final_eval_return"]) and len(r["eval_curve"]) >= 2
@@ -226,10 +228,10 @@ def test_update_cost_times_ours_and_brax_sac_on_the_same_batches_toy_cpu(tmp_pat
 
     out = tmp_path / "update_cost.json"
     result = update_cost.main(["--batch-size", "16", "--updates", "2", "--repeats", "2", "--hidden", "8", "8",
-                               "--learners", "retd3", "retd3_per_update_cond", "retd3_draw_in_loop", "sac", "brax_sac",
-                               "--json", str(out)])
+                               "--learners", "retd3", "retd3_per_update_cond", "retd3_draw_in_loop", "retd3_unrolled_critics",
+                               "sac", "brax_sac", "--json", str(out)])
     assert json.loads(out.read_text())["results"].keys() == {"retd3", "retd3_per_update_cond", "retd3_draw_in_loop",
-                                                             "sac", "brax_sac"}
+                                                             "retd3_unrolled_critics", "sac", "brax_sac"}
     for r in result["results"].values():
         assert r["finite"] and len(r["times_s"]) == 2 and _positive(r["ms_per_update"])
     assert result["results"]["brax_sac"]["time_ratio_to_brax_sac"] == 1.0
@@ -242,6 +244,9 @@ def test_update_cost_times_ours_and_brax_sac_on_the_same_batches_toy_cpu(tmp_pat
     in_loop, ahead = update_body("retd3_draw_in_loop"), update_body("retd3")
     assert 0 < in_loop["integer_kernels"] < in_loop["kernels"], in_loop
     assert ahead["kernels"] < in_loop["kernels"] and ahead["integer_kernels"] < in_loop["integer_kernels"] / 2, ahead
+    # Unrolled, a group's critic updates are no loop of their own: one loop body fewer.
+    loop_bodies = {name: len(r["loop_kernels"]) for name, r in result["results"].items()}
+    assert loop_bodies["retd3_unrolled_critics"] == loop_bodies["retd3"] - 1, loop_bodies
     with pytest.raises(SystemExit):
         update_cost.main(["--updates", "0"])
 

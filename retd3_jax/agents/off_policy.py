@@ -239,7 +239,8 @@ def update(
 
 
 def update_many(
-    state: AgentState, batches: Transition, axis_name: Any = None, unroll: int = 1, predraw: bool = True
+    state: AgentState, batches: Transition, axis_name: Any = None, unroll: int = 1, predraw: bool = True,
+    unroll_critics: bool = False,
 ) -> tuple[AgentState, dict[str, jax.Array]]:
     """`update` on each of batches[0], batches[1], ... in turn; metrics stacked along that axis.
 
@@ -251,7 +252,7 @@ def update_many(
     round trips cost more than the arithmetic: every cond waits for its predicate to reach the
     host, and PRNG key arithmetic was about a quarter of a critic update's kernels (CPU count).
     `predraw=False` keeps the drawing inside each update (to measure it). `unroll` is the scan's
-    (a speed/compile-time trade).
+    (a speed/compile-time trade); `unroll_critics` unrolls each group's policy_delay critic updates.
     """
     cfg = state.config
     count = batches.reward.shape[0]
@@ -266,7 +267,7 @@ def update_many(
         return state, (actor_key, metrics)
 
     def group(state, group_inputs):
-        state, (actor_keys, metrics) = jax.lax.scan(critic_only, state, group_inputs)
+        state, (actor_keys, metrics) = jax.lax.scan(critic_only, state, group_inputs, unroll=unroll_critics)
         alpha_before = jnp.exp(state.log_alpha)
         last = jax.tree.map(lambda x: x[-1], group_inputs[0])
         with jax.named_scope("actor_update"):
