@@ -80,7 +80,8 @@ def parser() -> argparse.ArgumentParser:
                    help="env steps (transitions) per seed, rounded up to whole reports (default 5e6; paper preset 1e6)")
     p.add_argument("--seeds", type=int, nargs="+", default=None, help="seeds trained side by side in one jit (default 0)")
     p.add_argument("--preset", choices=["parallel", "paper"], default=None,
-                   help="parallel (default): batch and updates scaled to --num-envs; paper: Table 3 literally")
+                   help="parallel (default): batch and updates scaled to --num-envs; paper: Table 3 literally "
+                        "(with --num-envs N, still one update of batch 256 per env step: N per batched step)")
     p.add_argument("--logdir", type=Path, default=Path("runs"), help="parent folder of run directories (default runs/)")
     p.add_argument("--run-name", default=None, help="run directory name (default <algo>_<date>-<time>)")
     p.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR",
@@ -90,7 +91,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--checkpoint-every", type=positive_int, default=None, help="env steps between checkpoints (default total/10)")
     p.add_argument("--save-buffer", action="store_true", default=None, help="include the replay buffer in checkpoints")
     p.add_argument("--batch-size", type=positive_int, default=None, help="gradient batch (default: preset)")
-    p.add_argument("--updates-per-step", type=positive_int, default=None, help="gradient updates per batched env step (default: preset)")
+    p.add_argument("--updates-per-step", type=positive_int, default=None, help="gradient updates per batched env step (default: preset; paper: --num-envs)")
     p.add_argument("--learning-starts", type=non_negative_int, default=None, help="random-action env steps before learning (default 1e4)")
     p.add_argument("--buffer-size", type=positive_int, default=None, help="replay capacity in transitions (default 1e6)")
     p.add_argument("--steps-per-chunk", type=positive_int, default=None, help="batched env steps per compiled chunk (default: derived)")

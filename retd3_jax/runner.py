@@ -96,7 +96,8 @@ def resolve_config(overrides: dict[str, Any]) -> dict[str, Any]:
     cfg = defaults()
     if preset == "paper":
         # Table 3 literally: one env, batch 256, one gradient update per env step, 1M env steps.
-        cfg.update(num_envs=1, batch_size=256, updates_per_step=1, total_steps=1_000_000)
+        # With --num-envs N, still one update per env step: N per batched step (set below).
+        cfg.update(num_envs=1, batch_size=256, total_steps=1_000_000)
     else:
         # Measured on the H100 (docs/training.md): with batches of 4096 the paper's critic lr 3e-3
         # learned slower than 3e-4. At the README's 512 envs, three seeds walked from 1.75M env
@@ -113,7 +114,9 @@ def resolve_config(overrides: dict[str, Any]) -> dict[str, Any]:
         # Large batches keep the GPU busy; fewer, larger updates than Table 3 per collected
         # transition (docs/benchmarks.md has the measurements behind these choices).
         cfg["batch_size"] = int(min(4096, max(256, 2 * n)))
-    if cfg["updates_per_step"] is None:
+    if cfg["updates_per_step"] is None and preset == "paper":
+        cfg["updates_per_step"] = n
+    elif cfg["updates_per_step"] is None:
         cfg["updates_per_step"] = max(1, math.ceil(REPLAY_RATIO * n / cfg["batch_size"]))
     if cfg["eval_every"] is None:
         cfg["eval_every"] = max(1, cfg["total_steps"] // EVALUATIONS_PER_RUN)

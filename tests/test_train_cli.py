@@ -77,6 +77,10 @@ def test_presets_resolve_to_documented_sizes():
     assert (paper["num_envs"], paper["batch_size"], paper["updates_per_step"]) == (1, 256, 1)
     assert (paper["critic_lr"], paper["actor_lr"], paper["gamma"], paper["tau"]) == (3e-3, 3e-4, 0.99, 0.005)
     assert (paper["n_critics"], paper["buffer_size"], paper["total_steps"]) == (4, 1_000_000, 1_000_000)
+    # Table 3's one gradient update per env step holds at any --num-envs, unless given otherwise.
+    wide = runner.resolve_config({"preset": "paper", "num_envs": 1024})
+    assert (wide["num_envs"], wide["batch_size"], wide["updates_per_step"]) == (1024, 256, 1024)
+    assert runner.resolve_config({"preset": "paper", "num_envs": 1024, "updates_per_step": 8})["updates_per_step"] == 8
     big = runner.resolve_config({"num_envs": 4096})
     assert big["batch_size"] == 4096
     # The parallel preset keeps gradient samples per collected transition at REPLAY_RATIO.
