@@ -96,7 +96,7 @@ def resolve_config(overrides: dict[str, Any]) -> dict[str, Any]:
     cfg = defaults()
     if preset == "paper":
         # Table 3 literally: one env, batch 256, one gradient update per env step, 1M env steps.
-        # With --num-envs N, still one update per env step: N per batched step (set below).
+        # With --num-envs N, still one update per env step: N per batched step (derived below).
         cfg.update(num_envs=1, batch_size=256, total_steps=1_000_000)
     else:
         # Measured on the H100 (docs/training.md): with batches of 4096 the paper's critic lr 3e-3
@@ -114,10 +114,9 @@ def resolve_config(overrides: dict[str, Any]) -> dict[str, Any]:
         # Large batches keep the GPU busy; fewer, larger updates than Table 3 per collected
         # transition (docs/benchmarks.md has the measurements behind these choices).
         cfg["batch_size"] = int(min(4096, max(256, 2 * n)))
-    if cfg["updates_per_step"] is None and preset == "paper":
-        cfg["updates_per_step"] = n
-    elif cfg["updates_per_step"] is None:
-        cfg["updates_per_step"] = max(1, math.ceil(REPLAY_RATIO * n / cfg["batch_size"]))
+    if cfg["updates_per_step"] is None:
+        # paper: Table 3's one update per env step; parallel: REPLAY_RATIO gradient samples per transition
+        cfg["updates_per_step"] = n if preset == "paper" else max(1, math.ceil(REPLAY_RATIO * n / cfg["batch_size"]))
     if cfg["eval_every"] is None:
         cfg["eval_every"] = max(1, cfg["total_steps"] // EVALUATIONS_PER_RUN)
     if cfg["checkpoint_every"] is None:
