@@ -445,6 +445,25 @@ def test_update_many_equals_one_update_after_another(algo, n, count):
     tree_allclose(unrolled_metrics, metrics, rtol=1e-5, atol=1e-6)
 
 
+@pytest.mark.parametrize("algo, n", [("retd3", 4), ("td3", 2), ("ddpg", 1), ("sac", 2)])
+def test_group_targets_are_each_updates_own_target(algo, n):
+    """One batched pass over a group's batches gives every update the y it would compute alone,
+    and none reads the online critics (which move between a group's critic updates)."""
+    state = _state_of(algo, n)
+    delay = state.config.policy_delay
+    batches = jax.tree.map(lambda *x: jnp.stack(x), *[make_batch(60 + i) for i in range(delay)])
+    draws, _ = off_policy.draw_ahead(state, delay, B)
+    got = jax.jit(off_policy.group_targets)(state, batches, draws)
+    assert got.shape == (delay, B)
+    nets = off_policy.make_networks(state.config, state.act_dim)
+    target = off_policy.ALGORITHMS[algo].target
+    for i in range(delay):
+        one = jax.tree.map(lambda x: x[i], (batches, draws))
+        np.testing.assert_allclose(got[i], target(nets, state, *one), rtol=1e-5, atol=1e-5)
+    moved = state.replace(critic_params=jax.tree.map(lambda p: p + 1.0, state.critic_params))
+    np.testing.assert_array_equal(jax.jit(off_policy.group_targets)(moved, batches, draws), got)
+
+
 @pytest.mark.parametrize("algo, n, count", [("retd3", 4, 6), ("td3", 2, 6), ("ddpg", 1, 3), ("sac", 2, 4)])
 def test_update_many_sampling_equals_update_many_on_the_batches_it_samples(algo, n, count):
     """Update k trains on sample_batch(fold_in(key, k)): the same state as update_many on those

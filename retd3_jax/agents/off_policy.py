@@ -247,12 +247,14 @@ def update_many(
     Equal to a `lax.scan` of `update` (the same numbers), but when the count
     is a multiple of `policy_delay` and `state.step` is too (always so in training, whose step
     advances by that count), it scans groups of policy_delay critic updates followed by the
-    actor's, with no per-update `lax.cond`, and draws every update's random numbers before the
-    scan (`draw_ahead`). Both for the GPU, where at our batch sizes kernel launches and host
-    round trips cost more than the arithmetic: every cond waits for its predicate to reach the
-    host, and PRNG key arithmetic was about a quarter of a critic update's kernels (CPU count).
-    `predraw=False` keeps the drawing inside each update (to measure it). `unroll` is the scan's
-    (a speed/compile-time trade); `unroll_critics` unrolls each group's policy_delay critic updates.
+    actor's, with no per-update `lax.cond`; draws every update's random numbers before the
+    scan (`draw_ahead`); and computes a group's targets in one pass (`group_targets`). All for
+    the GPU, where at our batch sizes kernel launches and host round trips cost more than the
+    arithmetic: every cond waits for its predicate to reach the host, and PRNG key arithmetic
+    was about a quarter of a critic update's kernels (CPU count).
+    `predraw=False` keeps the drawing, and the target, inside each update (to measure them).
+    `unroll` is the scan's (a speed/compile-time trade); `unroll_critics` unrolls each group's
+    policy_delay critic updates.
     """
     cfg = state.config
     count = batches.reward.shape[0]
@@ -260,18 +262,30 @@ def update_many(
         return jax.lax.scan(lambda s, b: update(s, b, axis_name), state, batches, unroll=unroll)
     drawn = draw_ahead(state, count, batches.reward.shape[1]) if predraw else None
 
-    def critic_only(state, batch_and_drawn):
-        batch, drawn = batch_and_drawn
+    def critic_only(state, inputs):
+        if predraw:
+            batch, y = inputs
+            with jax.named_scope("critic_update"):
+                state, metrics = critic_step(state, batch, y, axis_name)
+            return state, metrics
         with jax.named_scope("critic_update"):
-            state, actor_key, metrics = critic_update(state, batch, axis_name, drawn)
-        return state, (actor_key, metrics)
+            state, _, metrics = critic_update(state, inputs, axis_name)
+        return state, metrics
 
     def group(state, group_inputs):
-        state, (actor_keys, metrics) = jax.lax.scan(critic_only, state, group_inputs, unroll=unroll_critics)
+        batches, drawn = group_inputs
+        if predraw:
+            target_draws, actor_keys = drawn
+            ys = group_targets(state, batches, target_draws)
+            state, metrics = jax.lax.scan(critic_only, state, (batches, ys), unroll=unroll_critics)
+            actor_key = actor_keys[-1]
+        else:
+            state, metrics = jax.lax.scan(critic_only, state, batches, unroll=unroll_critics)
+            actor_key = update_keys(state.rng, state.step - 1)[1]
         alpha_before = jnp.exp(state.log_alpha)
-        last = jax.tree.map(lambda x: x[-1], group_inputs[0])
+        last = jax.tree.map(lambda x: x[-1], batches)
         with jax.named_scope("actor_update"):
-            state, actor_loss = actor_update(state, last, actor_keys[-1], axis_name)
+            state, actor_loss = actor_update(state, last, actor_key, axis_name)
         on_last = jnp.arange(cfg.policy_delay) == cfg.policy_delay - 1
         metrics = dict(
             metrics,
@@ -303,39 +317,34 @@ def update_many_sampling(
     and drawing its own random numbers; the metrics summed over the updates, not stacked.
 
     For learning beside the env step (`TrainConfig.overlap_learning`), where it measured faster
-    than gathering every batch first and scanning over them (session 35, one H100).
+    than gathering every batch first and scanning over them (session 35, one H100). Each group
+    samples its policy_delay batches at its start and computes their targets in one pass.
     actor_loss sums the actor updates' losses; actor_updates counts them.
     """
     cfg = state.config
-    if count % cfg.policy_delay:
-        raise ValueError(f"count {count} is not a multiple of policy_delay {cfg.policy_delay}")
-
-    def critic_step(state, n, sums):
-        batch = sample_batch(jax.random.fold_in(key, n))
-        with jax.named_scope("critic_update"):
-            state, actor_key, m = critic_update(state, batch, axis_name)
-        sums = dict(sums, **{k: sums[k] + v for k, v in m.items()})
-        return state, batch, actor_key, sums
+    delay = cfg.policy_delay
+    if count % delay:
+        raise ValueError(f"count {count} is not a multiple of policy_delay {delay}")
 
     def group(carry, _):
         state, n, sums = carry
-
-        def critic_only(carry, _):
-            state, n, sums = carry
-            sums = dict(sums, alpha=sums["alpha"] + jnp.exp(state.log_alpha))
-            state, _, _, sums = critic_step(state, n, sums)
-            return (state, n + 1, sums), None
-
-        (state, n, sums), _ = jax.lax.scan(critic_only, (state, n, sums), None, length=cfg.policy_delay - 1)
-        state, batch, actor_key, sums = critic_step(state, n, sums)
+        batches = jax.vmap(lambda i: sample_batch(jax.random.fold_in(key, i)))(n + jnp.arange(delay))
+        target_draws, actor_keys = draw_ahead(state, delay, batches.reward.shape[1])
+        ys = group_targets(state, batches, target_draws)
+        alpha_before = jnp.exp(state.log_alpha)
+        for i in range(delay):  # unrolled: measured faster than a scan at batch 256 (session 40)
+            with jax.named_scope("critic_update"):
+                state, m = critic_step(state, jax.tree.map(lambda x: x[i], batches), ys[i], axis_name)
+            sums = dict(sums, **{k: sums[k] + v for k, v in m.items()})
         with jax.named_scope("actor_update"):
-            state, actor_loss = actor_update(state, batch, actor_key, axis_name)
+            state, actor_loss = actor_update(state, jax.tree.map(lambda x: x[-1], batches), actor_keys[-1],
+                                             axis_name)
         sums = dict(sums, actor_loss=sums["actor_loss"] + actor_loss, actor_updates=sums["actor_updates"] + 1.0,
-                    alpha=sums["alpha"] + jnp.exp(state.log_alpha))
-        return (state, n + 1, sums), None
+                    alpha=sums["alpha"] + (delay - 1) * alpha_before + jnp.exp(state.log_alpha))
+        return (state, n + delay, sums), None
 
     (state, _, sums), _ = jax.lax.scan(group, (state, jnp.zeros((), jnp.int32), zero_sums(UPDATE_SUMS)), None,
-                                       length=count // cfg.policy_delay)
+                                       length=count // delay)
     return state, sums
 
 
@@ -370,6 +379,20 @@ def target_from_key(nets: Networks, state: AgentState, batch: Transition, key: j
     return algorithm.target(nets, state, batch, algorithm.draw(state.config, key, batch.reward.shape[0], state.act_dim))
 
 
+def group_targets(state: AgentState, batches: Transition, target_draws: Any) -> jax.Array:
+    """The y of a group's policy_delay critic updates, in one pass over their stacked batches, shape (delay, B).
+
+    Exact, not an approximation: a target reads only the actor and target networks (and SAC's
+    temperature), which move at the group's actor update, after its critic updates. One
+    batched pass instead of policy_delay: fewer, larger kernels, and no critic update waits for
+    its own target chain (measured at batch 256, session 41).
+    """
+    nets = make_networks(state.config, state.act_dim)
+    target = ALGORITHMS[state.config.algo].target
+    with jax.named_scope("critic_target"):
+        return jax.vmap(lambda batch, drawn: target(nets, state, batch, drawn))(batches, target_draws)
+
+
 def critic_update(
     state: AgentState, batch: Transition, axis_name: Any = None, drawn: Any = None
 ) -> tuple[AgentState, jax.Array, dict[str, jax.Array]]:
@@ -379,14 +402,23 @@ def critic_update(
     """
     cfg = state.config
     nets = make_networks(cfg, state.act_dim)
-    _, critic_tx, _ = _optimizers(cfg)
-    # y is built from the target networks outside the loss: a constant for the critic gradient.
     if drawn is None:
         target_key, actor_key = update_keys(state.rng, state.step)
         y = target_from_key(nets, state, batch, target_key)
     else:
         target_drawn, actor_key = drawn
         y = ALGORITHMS[cfg.algo].target(nets, state, batch, target_drawn)
+    state, metrics = critic_step(state, batch, y, axis_name)
+    return state, actor_key, metrics
+
+
+def critic_step(
+    state: AgentState, batch: Transition, y: jax.Array, axis_name: Any = None
+) -> tuple[AgentState, dict[str, jax.Array]]:
+    """One gradient step of every critic towards the given y (a constant for the gradient)."""
+    cfg = state.config
+    nets = make_networks(cfg, state.act_dim)
+    _, critic_tx, _ = _optimizers(cfg)
 
     def critic_loss_fn(params):
         q = nets.critics.apply(params, batch.obs, batch.action)  # (N, B)
@@ -408,7 +440,7 @@ def critic_update(
     q_mean, target_mean = jnp.mean(q), jnp.mean(y)
     if axis_name is not None:
         q_mean, target_mean = jax.lax.pmean((q_mean, target_mean), axis_name)
-    return state, actor_key, {"critic_loss": critic_loss, "q_mean": q_mean, "target_mean": target_mean}
+    return state, {"critic_loss": critic_loss, "q_mean": q_mean, "target_mean": target_mean}
 
 
 def actor_update(
