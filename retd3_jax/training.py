@@ -185,7 +185,7 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
         return agent, zero_sums(LEARN_SUMS)
 
     def learn_beside_env(agent: AgentState, buffer: ReplayBuffer, key: jax.Array):
-        # Each update samples its own batch inside the loop instead of all batches being gathered
+        # Batches are sampled inside the loop, a group's at its start, instead of all being gathered
         # first: beside the env step that measured 1.06 times as fast (session 35, one H100).
         agent, sums = update_many_sampling(agent, lambda k: replay.sample(buffer, k, local_batch),
                                            config.updates_per_step, key, axis_name)

@@ -14,7 +14,8 @@ squared error) and `actor_update` (the actor, then all targets by polyak
 averaging with `tau`), composed by `update` (one critic update, and the actor's
 every `policy_delay` of them: TD3's delayed policy update) and `update_many`
 (many updates in a row, as training runs them, with every update's random numbers
-drawn before the loop); optimisers are Adam.
+drawn before the loop and each group's targets computed in one pass, `group_targets`);
+optimisers are Adam.
 
 How RE-TD3 (Randomized Ensemble TD3) differs from TD3, in full:
 
