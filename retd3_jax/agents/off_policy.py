@@ -390,7 +390,7 @@ def group_targets(state: AgentState, batches: Transition, target_draws: Any) -> 
     """
     nets = make_networks(state.config, state.act_dim)
     target = ALGORITHMS[state.config.algo].target
-    with jax.named_scope("critic_target"):
+    with jax.named_scope("critic_update"):  # profile_chunk counts the target as the critic update's, as before
         return jax.vmap(lambda batch, drawn: target(nets, state, batch, drawn))(batches, target_draws)
 
 
