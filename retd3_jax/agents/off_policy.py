@@ -263,14 +263,13 @@ def update_many(
         return jax.lax.scan(lambda s, b: update(s, b, axis_name), state, batches, unroll=unroll)
     drawn = draw_ahead(state, count, batches.reward.shape[1]) if predraw else None
 
-    def critic_only(state, inputs):
-        if predraw:
-            batch, y = inputs
-            with jax.named_scope("critic_update"):
-                state, metrics = critic_step(state, batch, y, axis_name)
-            return state, metrics
+    def critic_only(state, batch_and_y):
         with jax.named_scope("critic_update"):
-            state, _, metrics = critic_update(state, inputs, axis_name)
+            return critic_step(state, *batch_and_y, axis_name)
+
+    def drawing_inside(state, batch):  # predraw=False: each update draws its numbers and builds its y
+        with jax.named_scope("critic_update"):
+            state, _, metrics = critic_update(state, batch, axis_name)
         return state, metrics
 
     def group(state, group_inputs):
@@ -281,8 +280,8 @@ def update_many(
             state, metrics = jax.lax.scan(critic_only, state, (batches, ys), unroll=unroll_critics)
             actor_key = actor_keys[-1]
         else:
-            state, metrics = jax.lax.scan(critic_only, state, batches, unroll=unroll_critics)
-            actor_key = update_keys(state.rng, state.step - 1)[1]
+            state, metrics = jax.lax.scan(drawing_inside, state, batches, unroll=unroll_critics)
+            actor_key = update_keys(state.rng, state.step - 1)[1]  # the last critic update's
         alpha_before = jnp.exp(state.log_alpha)
         last = jax.tree.map(lambda x: x[-1], batches)
         with jax.named_scope("actor_update"):
