@@ -53,7 +53,7 @@ def ours(algo: str, n_critics: int | None, batch_size: int, hidden: tuple[int, .
          per_update_cond: bool = False, unroll: int = 1, predraw: bool = True, unroll_critics: bool = False):
     """(state, run) with run(state, batches) -> state after all the updates, as training does."""
     from retd3_jax import runner
-    from retd3_jax.agents import off_policy
+    from retd3_jax.agents import fused, off_policy
     from retd3_jax.agents.replay import Transition
 
     # the agent train.py would build: the parallel preset's learning rates, policy delay per algorithm
@@ -64,8 +64,9 @@ def ours(algo: str, n_critics: int | None, batch_size: int, hidden: tuple[int, .
     def run(state, batches):
         if per_update_cond:  # how training ran them before update_many: a lax.cond in every update
             return jax.lax.scan(lambda s, b: (off_policy.update(s, Transition(**b))[0], None), state, batches)[0]
-        return off_policy.update_many(state, Transition(**batches), unroll=unroll, predraw=predraw,
-                                      unroll_critics=unroll_critics)[0]
+        if (unroll, predraw, unroll_critics) != (1, True, False):
+            raise ValueError("fused.update_many has no unroll, predraw or unroll_critics variant")
+        return fused.update_many(state, Transition(**batches))[0]
 
     return state, run
 

@@ -42,17 +42,8 @@ from jax.sharding import Mesh, NamedSharding
 from jax.sharding import PartitionSpec as P
 
 from retd3_jax.agents import replay
-from retd3_jax.agents.off_policy import (
-    UPDATE_SUMS,
-    AgentConfig,
-    AgentState,
-    act_deterministic,
-    explore,
-    init_agent,
-    update_many,
-    update_many_sampling,
-    zero_sums,
-)
+from retd3_jax.agents.fused import UPDATE_SUMS, update_many, update_many_sampling, zero_sums
+from retd3_jax.agents.off_policy import AgentConfig, AgentState, act_deterministic, explore, init_agent
 from retd3_jax.agents.replay import ReplayBuffer, Transition
 from retd3_jax.envs.wrappers import terminated
 
@@ -186,7 +177,7 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
 
     def learn_beside_env(agent: AgentState, buffer: ReplayBuffer, key: jax.Array):
         # Batches are sampled inside the loop, a group's at its start, instead of all being gathered
-        # first: beside the env step that measured 1.06 times as fast (session 35, one H100).
+        # first: beside the env step that is 1.06 times as fast (one H100, 4096 envs, batch 4096).
         agent, sums = update_many_sampling(agent, lambda k: replay.sample(buffer, k, local_batch),
                                            config.updates_per_step, key, axis_name)
         return agent, dict(sums, updates=jnp.float32(config.updates_per_step))

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from toy_envs import random_transitions
 
-from retd3_jax.agents import networks, off_policy
+from retd3_jax.agents import fused, networks, off_policy
 from retd3_jax.agents.off_policy import AgentConfig, act, act_deterministic, init_agent, update
 
 OBS, ACT, B = 3, 2, 64
@@ -432,17 +432,12 @@ def test_update_many_equals_one_update_after_another(algo, n, count):
         expected, m = _jit_update(expected, b)
         expected_metrics.append(m)
     stacked = jax.tree.map(lambda *x: np.stack(x), *batches)
-    got, metrics = jax.jit(off_policy.update_many)(state, stacked)
+    got, metrics = jax.jit(fused.update_many)(state, stacked)
     tree_allclose(got, expected, rtol=1e-5, atol=1e-6)
     assert int(got.step) == count
     for k in expected_metrics[0]:
         np.testing.assert_allclose(metrics[k], [float(m[k]) for m in expected_metrics], rtol=1e-5, atol=1e-6, err_msg=k)
     assert np.sum(metrics["actor_updated"]) == count // state.config.policy_delay
-    drawn_inside, _ = jax.jit(functools.partial(off_policy.update_many, predraw=False))(state, stacked)
-    tree_allclose(drawn_inside, got, rtol=1e-5, atol=1e-6)
-    unrolled, unrolled_metrics = jax.jit(functools.partial(off_policy.update_many, unroll_critics=True))(state, stacked)
-    tree_allclose(unrolled, got, rtol=1e-5, atol=1e-6)
-    tree_allclose(unrolled_metrics, metrics, rtol=1e-5, atol=1e-6)
 
 
 @pytest.mark.parametrize("algo, n", [("retd3", 4), ("td3", 2), ("ddpg", 1), ("sac", 2)])
@@ -452,8 +447,8 @@ def test_group_targets_are_each_updates_own_target(algo, n):
     state = _state_of(algo, n)
     delay = state.config.policy_delay
     batches = jax.tree.map(lambda *x: jnp.stack(x), *[make_batch(60 + i) for i in range(delay)])
-    draws, _ = off_policy.draw_ahead(state, delay, B)
-    got = jax.jit(off_policy.group_targets)(state, batches, draws)
+    draws, _ = fused.draw_ahead(state, delay, B)
+    got = jax.jit(fused.group_targets)(state, batches, draws)
     assert got.shape == (delay, B)
     nets = off_policy.make_networks(state.config, state.act_dim)
     target = off_policy.ALGORITHMS[algo].target
@@ -461,7 +456,7 @@ def test_group_targets_are_each_updates_own_target(algo, n):
         one = jax.tree.map(lambda x: x[i], (batches, draws))
         np.testing.assert_allclose(got[i], target(nets, state, *one), rtol=1e-5, atol=1e-5)
     moved = state.replace(critic_params=jax.tree.map(lambda p: p + 1.0, state.critic_params))
-    np.testing.assert_array_equal(jax.jit(off_policy.group_targets)(moved, batches, draws), got)
+    np.testing.assert_array_equal(jax.jit(fused.group_targets)(moved, batches, draws), got)
 
 
 @pytest.mark.parametrize("algo, n, count", [("retd3", 4, 6), ("td3", 2, 6), ("ddpg", 1, 3), ("sac", 2, 4)])
@@ -477,10 +472,10 @@ def test_update_many_sampling_equals_update_many_on_the_batches_it_samples(algo,
 
     order = np.array([int(pick(jax.random.fold_in(key, k))) for k in range(count)])
     assert list(order) != list(range(count))
-    want, m = jax.jit(off_policy.update_many)(state, jax.tree.map(lambda x: x[order], stacked))
+    want, m = jax.jit(fused.update_many)(state, jax.tree.map(lambda x: x[order], stacked))
 
     def sampling(state, key):
-        return off_policy.update_many_sampling(state, lambda k: jax.tree.map(lambda x: x[pick(k)], stacked), count, key)
+        return fused.update_many_sampling(state, lambda k: jax.tree.map(lambda x: x[pick(k)], stacked), count, key)
 
     got, sums = jax.jit(sampling)(state, key)
     tree_allclose(got, want, rtol=1e-5, atol=1e-6)
@@ -493,7 +488,7 @@ def test_update_many_sampling_equals_update_many_on_the_batches_it_samples(algo,
         np.testing.assert_allclose(sums[k], v, rtol=1e-5, atol=1e-6, err_msg=k)
     if state.config.policy_delay > 1:
         with pytest.raises(ValueError, match="multiple of policy_delay"):
-            off_policy.update_many_sampling(state, lambda k: None, count + 1, key)
+            fused.update_many_sampling(state, lambda k: None, count + 1, key)
 
 
 def test_critic_loss_decreases_on_fixed_batch():

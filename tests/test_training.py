@@ -10,7 +10,7 @@ from toy_envs import TOY_NUM_EVAL as NUM_EVAL
 from toy_envs import count_primitive, primitive_eqns, toy_point_mass, toy_train_config
 
 from retd3_jax.agents import AgentConfig, replay
-from retd3_jax.agents.off_policy import update_many_sampling
+from retd3_jax.agents.fused import update_many_sampling
 from retd3_jax.training import (
     CONCURRENT_GRAPHS,
     TrainConfig,

@@ -1,6 +1,6 @@
 """Off-policy agents: networks, replay buffer, and the shared TD3 / RE-TD3 update."""
 
-from retd3_jax.agents import networks, off_policy, replay
+from retd3_jax.agents import fused, networks, off_policy, replay
 from retd3_jax.agents.off_policy import (
     ALGORITHMS,
     AgentConfig,
@@ -20,6 +20,7 @@ __all__ = [
     "Transition",
     "act",
     "act_deterministic",
+    "fused",
     "init_agent",
     "networks",
     "off_policy",

@@ -8,14 +8,11 @@ An algorithm is two pure functions (see `ALGORITHMS` at the bottom):
 plus `draw(config, key, batch_size, act_dim) -> drawn`, the target's random numbers (smoothing
 noise, RE-TD3's pair), and `explore`, how it acts while collecting data.
 
-Everything else is shared by all algorithms: `critic_update` (each of the N
-critics regresses on the same y; loss = sum over critics of the batch-mean
-squared error) and `actor_update` (the actor, then all targets by polyak
-averaging with `tau`), composed by `update` (one critic update, and the actor's
-every `policy_delay` of them: TD3's delayed policy update) and `update_many`
-(many updates in a row, as training runs them, with every update's random numbers
-drawn before the loop and each group's targets computed in one pass, `group_targets`);
-optimisers are Adam.
+Everything else is shared by all algorithms: `update` is one critic step (`critic_step`: each of
+the N critics regresses on the same y; loss = sum over critics of the batch-mean squared error)
+and, every `policy_delay` of them (TD3's delayed policy update), one `actor_update` (the actor,
+then all targets by polyak averaging with `tau`); optimisers are Adam. Training runs many updates
+in a row through `retd3_jax.agents.fused`, which gives the same numbers as `update` after `update`.
 
 How RE-TD3 (Randomized Ensemble TD3) differs from TD3, in full:
 
@@ -179,33 +176,6 @@ def explore(config: AgentConfig, actor_params: Any, obs: jax.Array, key: jax.Arr
     return ALGORITHMS[config.algo].explore(config, actor_params, obs, key)
 
 
-def _local_params(params: Any, batch: Transition, axis_name: Any) -> Any:
-    """params as a per-device value, so that differentiating w.r.t. them gives this device's gradient.
-
-    Under `jax.shard_map` with check_vma, replicated (device-invariant) params meet the
-    device-varying batch through an implicit cast whose transpose is a psum: the gradient would
-    come back already summed over devices, and the pmean after it would leave it ndev times too
-    large. Casting explicitly first makes the gradient local on every tracer. Under vmap with an
-    axis name, or shard_map without check_vma, nothing varies by type and nothing needs casting.
-    """
-    axes = tuple(axis_name) if isinstance(axis_name, (tuple, list)) else (axis_name,)
-    batch_varies = _varying_axes(batch.reward)
-
-    def local(p):
-        missing = tuple(a for a in axes if a in batch_varies and a not in _varying_axes(p))
-        return jax.lax.pcast(p, missing, to="varying") if missing else p
-
-    return jax.tree.map(local, params)
-
-
-def _varying_axes(x: jax.Array) -> frozenset:
-    """The shard_map axes along which x's type says it varies (empty outside check_vma)."""
-    aval = jax.typeof(x)
-    if hasattr(aval, "vma"):  # JAX < 0.10
-        return frozenset(aval.vma)
-    return frozenset(getattr(getattr(aval, "manual_axis_type", None), "varying", ()))  # JAX >= 0.10
-
-
 def update(
     state: AgentState, batch: Transition, axis_name: Any = None
 ) -> tuple[AgentState, dict[str, jax.Array]]:
@@ -227,7 +197,9 @@ def update(
     then all draw the same critic pair, and the same target smoothing noise, which is harmless
     because each device applies it to different transitions.
     """
-    state, actor_key, metrics = critic_update(state, batch, axis_name)
+    target_key, actor_key = update_keys(state.rng, state.step)
+    y = target_from_key(make_networks(state.config, state.act_dim), state, batch, target_key)
+    state, metrics = critic_step(state, batch, y, axis_name)
     actor_due = state.step % state.config.policy_delay == 0
     state, actor_loss = jax.lax.cond(
         actor_due,
@@ -239,177 +211,20 @@ def update(
                        alpha=jnp.exp(state.log_alpha))
 
 
-def update_many(
-    state: AgentState, batches: Transition, axis_name: Any = None, unroll: int = 1, predraw: bool = True,
-    unroll_critics: bool = False,
-) -> tuple[AgentState, dict[str, jax.Array]]:
-    """`update` on each of batches[0], batches[1], ... in turn; metrics stacked along that axis.
-
-    Equal to a `lax.scan` of `update` (the same numbers), but when the count
-    is a multiple of `policy_delay` and `state.step` is too (always so in training, whose step
-    advances by that count), it scans groups of policy_delay critic updates followed by the
-    actor's, with no per-update `lax.cond`; draws every update's random numbers before the
-    scan (`draw_ahead`); and computes a group's targets in one pass (`group_targets`). All for
-    the GPU, where at our batch sizes kernel launches and host round trips cost more than the
-    arithmetic: every cond waits for its predicate to reach the host, and PRNG key arithmetic
-    was about a quarter of a critic update's kernels (CPU count).
-    `predraw=False` keeps the drawing, and the target, inside each update (to measure them).
-    `unroll` is the scan's (a speed/compile-time trade); `unroll_critics` unrolls each group's
-    policy_delay critic updates.
-    """
-    cfg = state.config
-    count = batches.reward.shape[0]
-    if count % cfg.policy_delay:
-        return jax.lax.scan(lambda s, b: update(s, b, axis_name), state, batches, unroll=unroll)
-    drawn = draw_ahead(state, count, batches.reward.shape[1]) if predraw else None
-
-    def critic_only(state, batch_and_y):
-        with jax.named_scope("critic_update"):
-            return critic_step(state, *batch_and_y, axis_name)
-
-    def drawing_inside(state, batch):  # predraw=False: each update draws its numbers and builds its y
-        with jax.named_scope("critic_update"):
-            state, _, metrics = critic_update(state, batch, axis_name)
-        return state, metrics
-
-    def group(state, group_inputs):
-        batches, drawn = group_inputs
-        if predraw:
-            target_draws, actor_keys = drawn
-            ys = group_targets(state, batches, target_draws)
-            state, metrics = jax.lax.scan(critic_only, state, (batches, ys), unroll=unroll_critics)
-            actor_key = actor_keys[-1]
-        else:
-            state, metrics = jax.lax.scan(drawing_inside, state, batches, unroll=unroll_critics)
-            actor_key = update_keys(state.rng, state.step - 1)[1]  # the last critic update's
-        alpha_before = jnp.exp(state.log_alpha)
-        last = jax.tree.map(lambda x: x[-1], batches)
-        with jax.named_scope("actor_update"):
-            state, actor_loss = actor_update(state, last, actor_key, axis_name)
-        on_last = jnp.arange(cfg.policy_delay) == cfg.policy_delay - 1
-        metrics = dict(
-            metrics,
-            actor_loss=jnp.where(on_last, actor_loss, 0.0),
-            actor_updated=on_last.astype(jnp.float32),
-            alpha=jnp.where(on_last, jnp.exp(state.log_alpha), alpha_before),
-        )
-        return state, metrics
-
-    grouped = jax.tree.map(lambda x: x.reshape(count // cfg.policy_delay, cfg.policy_delay, *x.shape[1:]),
-                           (batches, drawn))
-    state, metrics = jax.lax.scan(group, state, grouped, unroll=unroll)
-    return state, jax.tree.map(lambda x: x.reshape(count, *x.shape[2:]), metrics)
-
-
-# The metrics update_many_sampling sums over its updates.
-UPDATE_SUMS = ("actor_updates", "critic_loss", "actor_loss", "q_mean", "target_mean", "alpha")
-
-
-def zero_sums(names: tuple[str, ...]) -> dict[str, jax.Array]:
-    return {k: jnp.zeros((), jnp.float32) for k in names}
-
-
-def update_many_sampling(
-    state: AgentState, sample_batch: Callable[[jax.Array], Transition], count: int, key: jax.Array,
-    axis_name: Any = None,
-) -> tuple[AgentState, dict[str, jax.Array]]:
-    """`count` updates as `update_many` groups them, update k training on `sample_batch(fold_in(key, k))`
-    and drawing its own random numbers; the metrics summed over the updates, not stacked.
-
-    For learning beside the env step (`TrainConfig.overlap_learning`), where it measured faster
-    than gathering every batch first and scanning over them (session 35, one H100). Each group
-    samples its policy_delay batches at its start and computes their targets in one pass.
-    actor_loss sums the actor updates' losses; actor_updates counts them.
-    """
-    cfg = state.config
-    delay = cfg.policy_delay
-    if count % delay:
-        raise ValueError(f"count {count} is not a multiple of policy_delay {delay}")
-
-    def group(carry, _):
-        state, n, sums = carry
-        batches = jax.vmap(lambda i: sample_batch(jax.random.fold_in(key, i)))(n + jnp.arange(delay))
-        target_draws, actor_keys = draw_ahead(state, delay, batches.reward.shape[1])
-        ys = group_targets(state, batches, target_draws)
-        alpha_before = jnp.exp(state.log_alpha)
-        for i in range(delay):  # unrolled: measured faster than a scan at batch 256 (session 40)
-            with jax.named_scope("critic_update"):
-                state, m = critic_step(state, jax.tree.map(lambda x: x[i], batches), ys[i], axis_name)
-            sums = dict(sums, **{k: sums[k] + v for k, v in m.items()})
-        with jax.named_scope("actor_update"):
-            state, actor_loss = actor_update(state, jax.tree.map(lambda x: x[-1], batches), actor_keys[-1],
-                                             axis_name)
-        sums = dict(sums, actor_loss=sums["actor_loss"] + actor_loss, actor_updates=sums["actor_updates"] + 1.0,
-                    alpha=sums["alpha"] + (delay - 1) * alpha_before + jnp.exp(state.log_alpha))
-        return (state, n + delay, sums), None
-
-    (state, _, sums), _ = jax.lax.scan(group, (state, jnp.zeros((), jnp.int32), zero_sums(UPDATE_SUMS)), None,
-                                       length=count // delay)
-    return state, sums
-
-
 def update_keys(rng: jax.Array, step: jax.Array) -> tuple[jax.Array, jax.Array]:
     """(target key, actor key) of update number `step`.
 
     A counter rather than a chain of splits, so that the keys of many updates can be made at
-    once, in parallel (`draw_ahead`).
+    once, in parallel (`fused.draw_ahead`).
     """
     target_key, actor_key = jax.random.split(jax.random.fold_in(rng, step))
     return target_key, actor_key
 
 
-def draw_ahead(state: AgentState, count: int, batch_size: int) -> tuple[Any, jax.Array]:
-    """What the next `count` critic updates draw, in one vmapped draw: (target draws, actor keys).
-
-    The same numbers as one `critic_update` after another; leading axis `count`.
-    """
-    cfg = state.config
-    draw = ALGORITHMS[cfg.algo].draw
-
-    def one(step):
-        target_key, actor_key = update_keys(state.rng, step)
-        return draw(cfg, target_key, batch_size, state.act_dim), actor_key
-
-    return jax.vmap(one)(state.step + jnp.arange(count, dtype=state.step.dtype))
-
-
 def target_from_key(nets: Networks, state: AgentState, batch: Transition, key: jax.Array) -> jax.Array:
-    """The algorithm's y, its random numbers drawn from `key` as `critic_update` draws them."""
+    """The algorithm's y, its random numbers drawn from `key` as `update` draws them."""
     algorithm = ALGORITHMS[state.config.algo]
     return algorithm.target(nets, state, batch, algorithm.draw(state.config, key, batch.reward.shape[0], state.act_dim))
-
-
-def group_targets(state: AgentState, batches: Transition, target_draws: Any) -> jax.Array:
-    """The y of a group's policy_delay critic updates, in one pass over their stacked batches, shape (delay, B).
-
-    Exact, not an approximation: a target reads only the actor and target networks (and SAC's
-    temperature), which move at the group's actor update, after its critic updates. One
-    batched pass instead of policy_delay: fewer, larger kernels, and no critic update waits for
-    its own target chain (measured at batch 256, session 41).
-    """
-    nets = make_networks(state.config, state.act_dim)
-    target = ALGORITHMS[state.config.algo].target
-    with jax.named_scope("critic_update"):  # profile_chunk counts the target as the critic update's, as before
-        return jax.vmap(lambda batch, drawn: target(nets, state, batch, drawn))(batches, target_draws)
-
-
-def critic_update(
-    state: AgentState, batch: Transition, axis_name: Any = None, drawn: Any = None
-) -> tuple[AgentState, jax.Array, dict[str, jax.Array]]:
-    """Every critic regresses on the algorithm's y: (state, the actor's key for this update, metrics).
-
-    `drawn`, (target draw, actor key) from `draw_ahead`, replaces drawing them here.
-    """
-    cfg = state.config
-    nets = make_networks(cfg, state.act_dim)
-    if drawn is None:
-        target_key, actor_key = update_keys(state.rng, state.step)
-        y = target_from_key(nets, state, batch, target_key)
-    else:
-        target_drawn, actor_key = drawn
-        y = ALGORITHMS[cfg.algo].target(nets, state, batch, target_drawn)
-    state, metrics = critic_step(state, batch, y, axis_name)
-    return state, actor_key, metrics
 
 
 def critic_step(
@@ -488,6 +303,33 @@ def _temperature_step(state, nets, actor_params, batch, key, alpha_tx, axis_name
     return state.replace(log_alpha=optax.apply_updates(state.log_alpha, updates), alpha_opt_state=alpha_opt_state)
 
 
+def _local_params(params: Any, batch: Transition, axis_name: Any) -> Any:
+    """params as a per-device value, so that differentiating w.r.t. them gives this device's gradient.
+
+    Under `jax.shard_map` with check_vma, replicated (device-invariant) params meet the
+    device-varying batch through an implicit cast whose transpose is a psum: the gradient would
+    come back already summed over devices, and the pmean after it would leave it ndev times too
+    large. Casting explicitly first makes the gradient local on every tracer. Under vmap with an
+    axis name, or shard_map without check_vma, nothing varies by type and nothing needs casting.
+    """
+    axes = tuple(axis_name) if isinstance(axis_name, (tuple, list)) else (axis_name,)
+    batch_varies = _varying_axes(batch.reward)
+
+    def local(p):
+        missing = tuple(a for a in axes if a in batch_varies and a not in _varying_axes(p))
+        return jax.lax.pcast(p, missing, to="varying") if missing else p
+
+    return jax.tree.map(local, params)
+
+
+def _varying_axes(x: jax.Array) -> frozenset:
+    """The shard_map axes along which x's type says it varies (empty outside check_vma)."""
+    aval = jax.typeof(x)
+    if hasattr(aval, "vma"):  # JAX < 0.10
+        return frozenset(aval.vma)
+    return frozenset(getattr(getattr(aval, "manual_axis_type", None), "varying", ()))  # JAX >= 0.10
+
+
 # --------------------------------------------------------------------------------------------
 # Algorithms: everything an algorithm decides is below this line.
 # --------------------------------------------------------------------------------------------
@@ -514,7 +356,7 @@ def critics_subset(nets: Networks, params: Any, members: jax.Array, obs: jax.Arr
 
 def standard_normal(key: jax.Array, batch_size: int, act_dim: int) -> jax.Array:
     """jax.random.normal(key, (batch_size, act_dim)), the same numbers, drawn flat and reshaped:
-    `draw_ahead` vmaps it, and XLA's CPU backend takes seconds longer to compile random bits of
+    `fused.draw_ahead` vmaps it, and XLA's CPU backend takes seconds longer to compile random bits of
     three dimensions than of two."""
     return jax.random.normal(key, (batch_size * act_dim,)).reshape(batch_size, act_dim)
 
