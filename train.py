@@ -87,7 +87,7 @@ def parser() -> argparse.ArgumentParser:
     p.add_argument("--resume", type=Path, default=None, metavar="RUN_DIR",
                    help="continue the run in RUN_DIR from its last checkpoint (its saved config is used)")
     p.add_argument("--eval-every", type=positive_int, default=None, help="env steps between evaluations (default total/10)")
-    p.add_argument("--eval-episodes", type=positive_int, default=None, help="deterministic episodes per evaluation and seed (default 4)")
+    p.add_argument("--eval-episodes", type=positive_int, default=None, help="deterministic episodes per evaluation and seed, each from a fresh start state; the walking rate is over these (default 16)")
     p.add_argument("--checkpoint-every", type=positive_int, default=None, help="env steps between checkpoints (default total/10)")
     p.add_argument("--save-buffer", action="store_true", default=None, help="include the replay buffer in checkpoints")
     p.add_argument("--batch-size", type=positive_int, default=None, help="gradient batch (default: preset)")

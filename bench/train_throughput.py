@@ -8,8 +8,8 @@ compile time (init, training chunk and evaluation, side by side), wall clock fro
 end of training (env build, compilation, training, periodic evaluations; the final export not
 counted) and its split into phases (`seconds`, as in summary.json), steady-state env
 steps/s (median over reports after the first), time per 1M env steps, peak device memory, final
-evaluation return and the first env step / wall time at which the evaluation met the walking-gait
-definition in docs/benchmarks.md. Runs on the CPU at toy size (the test does).
+evaluation return and the first env step / wall time at which seed 0's walking rate reached
+`retd3_jax.envs.walking.WALKING_RATE_TO_WALK` (its time to walk, from summary.json). Runs on the CPU at toy size (the test does).
 """
 
 from __future__ import annotations
@@ -56,8 +56,7 @@ def single(args) -> dict:
         rows = list(csv.DictReader(f))
     seed0 = [r for r in rows if r["seed"] == str(args.seeds[0])]
     sps = [float(r["steps_per_sec"]) for r in seed0[1:]] or [float(seed0[0]["steps_per_sec"])]
-    episode_length = args.episode_length or 600
-    walking = [r for r in seed0 if runner.is_walking_gait(r, episode_length)]
+    walked = summary["per_seed"][0]
     stats = jax.devices()[0].memory_stats() or {}
     out = {
         "algo": cfg["algo"], "n_critics": cfg["n_critics"], "num_envs": cfg["num_envs"], "batch_size": cfg["batch_size"], "updates_per_step": cfg["updates_per_step"],
@@ -69,8 +68,8 @@ def single(args) -> dict:
         "final_eval_return": summary["eval_return"], "final_eval_return_std": summary["eval_return_std"],
         "final_forward_distance": summary["eval_forward_distance"], "final_y_deviation": summary["eval_y_deviation"],
         "final_com_band": summary["eval_com_band"], "final_eval_length": summary["eval_length"],
-        "walking_at_env_steps": int(walking[0]["env_steps"]) if walking else None,
-        "walking_at_wall_s": float(walking[0]["wall_time"]) if walking else None,
+        "walking_at_env_steps": walked["time_to_walk_env_steps"],
+        "walking_at_wall_s": walked["time_to_walk_s"],
         "peak_device_memory_gb": stats.get("peak_bytes_in_use", 0) / 2**30 if stats else None,
         "device": str(jax.devices()[0].device_kind), "jax": jax.__version__, "fast_compile": args.fast_compile,
         "overlap_learning": cfg["overlap_learning"],

@@ -171,9 +171,6 @@ def parser() -> argparse.ArgumentParser:
                          "to pool their seeds under one label (default label: the first path's name)")
     cu.add_argument("--out", type=Path, required=True,
                     help="the PNG to write; the plotted numbers go beside it (.json) and the table too (.md)")
-    cu.add_argument("--episode-length", type=_integer, default=None,
-                    help="episode length for the walking-gait test where no config.json is beside the CSV "
-                         "(default the env's, 600)")
     return p
 
 
@@ -193,13 +190,11 @@ def parse_series(specs: Sequence[str]) -> dict[str, list[Path]]:
 
 
 def draw_curves(args: argparse.Namespace) -> None:
-    from retd3_jax import figures, robot
+    from retd3_jax import figures
 
     if args.out.suffix.lower() != ".png":
         raise ExperimentError(f"--out {args.out}: must end in .png")
-    if args.episode_length is not None and args.episode_length <= 0:
-        raise ExperimentError(f"--episode-length must be positive, got {args.episode_length}")
-    table = figures.make_curves(parse_series(args.series), args.out, args.episode_length or robot.EPISODE_STEPS)
+    table = figures.make_curves(parse_series(args.series), args.out)
     print(table, end="")
     print(f"curves in {args.out} (numbers: {args.out.with_suffix('.json')})")
 

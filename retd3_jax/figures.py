@@ -424,7 +424,7 @@ def bar_figures(rows: Sequence[dict[str, Any]], out: Path, data: dict[str, Any],
 
 def snapshot_steps(run_dir: Path, seed: int) -> dict[int, Path]:
     """env steps -> snapshot policy file of `seed`."""
-    from retd3_jax.runner import SNAPSHOT_DIR
+    from retd3_jax.evaluation import SNAPSHOT_DIR
 
     out = {}
     for p in (run_dir / SNAPSHOT_DIR).glob(f"policy_seed{seed}_*.npz"):
@@ -454,13 +454,14 @@ def gait_figures(runs: Sequence[Run], out: Path, data: dict[str, Any], steps: Se
     (gait/<run>/rollout.mp4 or .gif). Every rollout uses the run's evaluation key, so it is the
     episode the evaluation measured."""
     from retd3_jax import render
+    from retd3_jax.evaluation import episode_key
 
     paths: list[Path] = []
     data["gait"] = {}
     with render.OffscreenRenderer() as renderer:
         for run in runs:
             seed = run.seeds[0]
-            key = render.eval_key(seed, int(run.config["eval_episodes"]))
+            key = episode_key(seed, int(run.config["eval_episodes"]))
             folder = out / "gait" / run.name
             entry: dict[str, Any] = {"seed": seed, "snapshots": {}}
             available = snapshot_steps(run.path, seed)
@@ -496,36 +497,26 @@ def metrics_path(source: str | Path) -> Path:
     return path
 
 
-def source_episode_length(metrics: Path, default: int) -> int:
-    """The episode length the walking-gait test needs: from the run's config.json beside `metrics`, else `default`."""
-    config = metrics.parent / "config.json"
-    if not config.is_file():
-        return default
-    try:
-        return int(json.loads(config.read_text()).get("env", {}).get("episode_length", default))
-    except (ValueError, AttributeError, TypeError) as e:
-        raise ValueError(f"{config}: not a readable run config ({e})") from None
-
-
-def evaluation_series(sources: Sequence[str | Path], default_episode_length: int = robot.EPISODE_STEPS) -> dict[str, Any]:
+def evaluation_series(sources: Sequence[str | Path]) -> dict[str, Any]:
     """Every evaluation in `sources`' metrics, grouped by env steps: mean and population std of the
-    return over seeds, and how many seeds met the walking-gait definition. The seeds of different
-    sources are different agents even where their numbers coincide (two runs of seed 0)."""
-    from retd3_jax.runner import WALKING_GAIT, is_walking_gait
+    return over seeds, and how many seeds walked (`eval_walking_rate` >= WALKING_RATE_TO_WALK,
+    `retd3_jax.envs.walking`). The seeds of different sources are different agents even where
+    their numbers coincide (two runs of seed 0)."""
+    from retd3_jax.envs import walking
 
-    required = ("env_steps", "seed", "eval_return", "eval_length", *WALKING_GAIT)
+    required = ("env_steps", "seed", "eval_return", "eval_walking_rate")
     paths = [metrics_path(s) for s in sources]
-    by_steps: dict[int, list[tuple[int, int, float, bool]]] = {}
+    by_steps: dict[int, list[tuple[int, int, float, float]]] = {}
     for i, (source, path) in enumerate(zip(sources, paths)):
-        length = source_episode_length(path, default_episode_length)
         rows = read_metrics(path)
         missing = [c for c in required if rows and c not in rows[0]]
         if missing:
-            raise ValueError(f"{source}: not a training metrics file (no {', '.join(missing)} column)")
+            raise ValueError(f"{source}: not a training metrics file with per-episode walking rates "
+                             f"(no {', '.join(missing)} column)")
         for r in rows:
             if np.isfinite(r.get("eval_return", math.nan)):
-                walking = is_walking_gait(r, length)
-                by_steps.setdefault(int(r["env_steps"]), []).append((i, int(r["seed"]), r["eval_return"], walking))
+                by_steps.setdefault(int(r["env_steps"]), []).append((i, int(r["seed"]), r["eval_return"],
+                                                                     r["eval_walking_rate"]))
     if not by_steps:
         raise ValueError(f"no evaluations yet in {' '.join(map(str, sources))}")
     steps = sorted(by_steps)
@@ -536,14 +527,16 @@ def evaluation_series(sources: Sequence[str | Path], default_episode_length: int
         "mean": [float(np.mean([e[2] for e in p])) for p in per],
         "std": [float(np.std([e[2] for e in p])) for p in per],
         "n_seeds": [len(p) for p in per],
-        "walking": [int(sum(e[3] for e in p)) for p in per],
-        "per_seed": [[{"source": e[0], "seed": e[1], "eval_return": float(e[2]), "walking": bool(e[3])} for e in p]
-                     for p in per],
+        "walking": [int(sum(walking.seed_walks(e[3]) for e in p)) for p in per],
+        "per_seed": [[{"source": e[0], "seed": e[1], "eval_return": float(e[2]), "walking_rate": float(e[3]),
+                       "walking": walking.seed_walks(e[3])} for e in p] for p in per],
     }
 
 
 def curves_figure(series: dict[str, dict[str, Any]], out: Path) -> Path:
     """Evaluation return (mean ± std over seeds) and the share of seeds walking, against env steps."""
+    from retd3_jax.envs import walking
+
     plt = pyplot()
     fig, (top, bottom) = plt.subplots(2, 1, figsize=(8, 6), dpi=100, sharex=True,
                                       gridspec_kw={"height_ratios": [3, 1.2]})
@@ -553,7 +546,7 @@ def curves_figure(series: dict[str, dict[str, Any]], out: Path) -> Path:
     top.set_ylabel("evaluation return")
     top.set_title("evaluation return, mean ± std over seeds")
     bottom.set_ylabel("share walking")
-    bottom.set_title("share of seeds meeting the walking-gait definition", fontsize=9)
+    bottom.set_title(f"share of seeds walking (walking rate >= {walking.WALKING_RATE_TO_WALK:g}: evaluation episodes meeting the walking standard)", fontsize=9)
     bottom.set_ylim(-0.05, 1.05)
     bottom.set_xlabel("env steps (per seed)")
     bottom.xaxis.set_major_formatter(lambda x, _: f"{x / 1e6:g}M" if x >= 1e6 else f"{x / 1e3:g}k")
@@ -577,12 +570,11 @@ def curves_markdown(series: dict[str, dict[str, Any]]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def make_curves(series: dict[str, Sequence[str | Path]], out: str | Path,
-                default_episode_length: int = robot.EPISODE_STEPS) -> str:
+def make_curves(series: dict[str, Sequence[str | Path]], out: str | Path) -> str:
     """`out` (PNG) of each label's pooled evaluations, its numbers beside it (.json) and its table
     (.md); returns the table."""
     out = Path(out)
-    data = {label: evaluation_series(paths, default_episode_length) for label, paths in series.items()}
+    data = {label: evaluation_series(paths) for label, paths in series.items()}
     curves_figure(data, out)
     out.with_suffix(".json").write_text(json.dumps(_json_safe(data), indent=1) + "\n")
     table = curves_markdown(data)

@@ -4,8 +4,8 @@
 
 A policy file (`retd3_jax.policy_file`) is rolled out deterministically in the MJX `LaikagoWalk` env
 it was trained on (rebuilt from the file's spec), on the CPU, exactly as the evaluation does
-(`retd3_jax.training.make_evaluate`: the state freezes once the robot falls). `eval_key` gives the
-key of a run's evaluation episodes, so the pictures show the very episode that `final_eval.npz`
+(`retd3_jax.evaluation.make_evaluate`: the state freezes once the robot falls). `retd3_jax.evaluation.episode_key`
+gives the key of a run's evaluation episodes, so the pictures show the very episode that `final_eval.npz`
 (or a snapshot's `eval_return`) measured. Frames are rendered from the rollout's `qpos` with
 MuJoCo's OpenGL renderer and a camera that follows the robot's base.
 
@@ -61,17 +61,6 @@ class Rollout:
         return float(self.rewards.sum())
 
 
-def eval_key(seed: int, num_episodes: int, episode: int = 0):
-    """The PRNG key of evaluation episode `episode` (of `num_episodes`, the run's eval_episodes) of
-    seed `seed`: `retd3_jax.runner.evaluation_key`, split over the episodes (the same keys at
-    every evaluation and the final one, whichever other seeds trained beside it)."""
-    import jax
-
-    from retd3_jax.runner import evaluation_key
-
-    return jax.random.split(evaluation_key(seed), num_episodes)[episode]
-
-
 @functools.lru_cache(maxsize=8)
 def _rollout_fn(env_config_json: str, steps: int):
     """A jitted (layers, key) -> (qpos0, qpos, alive, rewards) for one env config and length, so
@@ -107,7 +96,7 @@ def _rollout_fn(env_config_json: str, steps: int):
 
 def rollout(policy: policy_file.NumpyPolicy | str | Path, key=None, steps: int | None = None) -> Rollout:
     """Roll `policy` out on the CPU in the env its spec describes; `steps` defaults to the episode
-    length, `key` to PRNGKey(0) (pass `eval_key(...)` for a run's evaluation episode)."""
+    length, `key` to PRNGKey(0) (pass `evaluation.episode_key(...)` for a run's evaluation episode)."""
     import jax
 
     if not isinstance(policy, policy_file.NumpyPolicy):

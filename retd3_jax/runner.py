@@ -22,7 +22,6 @@ from __future__ import annotations
 import concurrent.futures
 import contextlib
 import csv
-import dataclasses
 import json
 import math
 import shutil
@@ -33,12 +32,13 @@ from pathlib import Path
 from typing import Any
 
 import jax
-import jax.numpy as jnp
 import numpy as np
 
 from retd3_jax import envs, figures, policy_file
+from retd3_jax.envs import walking
+from retd3_jax.evaluation import SNAPSHOT_DIR, SNAPSHOT_PATTERN, eval_summary, make_multi_seed_evaluate, seed_keys
 from retd3_jax.agents.off_policy import ALGORITHMS, AgentConfig
-from retd3_jax.training import CONCURRENT_GRAPHS, TrainConfig, make_multi_seed, make_multi_seed_evaluate
+from retd3_jax.training import CONCURRENT_GRAPHS, TrainConfig, make_multi_seed
 from retd3_jax.agents.ppo import PPOConfig
 from retd3_jax.ppo_training import PPOTrainConfig, make_ppo_multi_seed
 
@@ -48,8 +48,6 @@ PRESETS = ("parallel", "paper")
 # A resumed run may change only how long it goes on, how often it reports, and whether its updates
 # overlap the env step (no saved state depends on that).
 RESUMABLE_CHANGES = ("total_steps", "eval_every", "checkpoint_every", "progress", "snapshots", "overlap_learning")
-SNAPSHOT_DIR = "snapshots"
-SNAPSHOT_PATTERN = "policy_seed{seed}_{env_steps:010d}.npz"
 # PPO's own hyperparameters (config keys ppo_<name>); lr, gamma and hidden are shared with the others.
 PPO_KEYS = ("unroll_length", "num_minibatches", "update_epochs", "gae_lambda", "clip_eps", "entropy_coef")
 ALGORITHM_NAMES = tuple(sorted(ALGORITHMS)) + ("ppo",)  # off-policy core + PPO
@@ -58,6 +56,8 @@ FIXED_CRITICS = {"td3": 2, "sac": 2, "ddpg": 1, "ppo": 1}
 REPLAY_RATIO = 16  # parallel preset: gradient samples per collected transition
 PARALLEL_CRITIC_LR = 3e-4
 PARALLEL_TOTAL_STEPS = 5_000_000
+# The walking standard is a success rate over at least this many episodes from fresh start states.
+EVAL_EPISODES = walking.MIN_EPISODES
 EVALUATIONS_PER_RUN = 10  # default eval_every = total_steps / 10 (an H100 evaluation takes ~2.5 s)
 CHECKPOINTS_PER_RUN = 10  # default checkpoint_every = total_steps / 10
 INT32_MAX = 2**31 - 1  # the device's step and update counters (JAX without x64)
@@ -77,7 +77,7 @@ def defaults() -> dict[str, Any]:
     return dict(
         algo="retd3", n_critics=a.n_critics, num_envs=512, total_steps=1_000_000, seeds=[0], preset="parallel",
         batch_size=None, updates_per_step=None, learning_starts=10_000, buffer_size=a.buffer_capacity,
-        steps_per_chunk=None, eval_every=None, eval_episodes=4, checkpoint_every=None, save_buffer=False,
+        steps_per_chunk=None, eval_every=None, eval_episodes=EVAL_EPISODES, checkpoint_every=None, save_buffer=False,
         hidden=list(a.hidden), actor_lr=a.actor_lr, critic_lr=a.critic_lr, gamma=a.gamma, tau=a.tau,
         policy_delay=a.policy_delay, exploration_noise=a.exploration_noise, target_noise=a.target_noise,
         target_noise_clip=a.target_noise_clip, alpha=a.alpha, auto_alpha=a.auto_alpha, env={},
@@ -455,45 +455,6 @@ class MetricsLog:
 # ------------------------------------------------------------------------------------------------
 
 
-# Walking gait (docs/benchmarks.md): a deterministic evaluation that survives the whole episode, walks
-# 4 m in it (1.6 times the 2 Hz trajectory generator's own 2.47 m in 12 s), stays within 0.5 m of the
-# start line and keeps the centre-of-mass band within 5 cm (the 2 Hz generator's own gait: 0.13 m,
-# 2.3 cm; at the 3 Hz default it walks 3.6-3.9 m but 1.0-1.2 m off the line).
-WALKING_GAIT = {"eval_forward_distance": 4.0, "eval_y_deviation": 0.5, "eval_com_band": 0.05}
-
-
-def is_walking_gait(row: dict, episode_length: int) -> bool:
-    """Whether one evaluation (a metrics row or an eval_summary entry) meets WALKING_GAIT."""
-    try:
-        return (float(row["eval_length"]) >= episode_length
-                and float(row["eval_forward_distance"]) >= WALKING_GAIT["eval_forward_distance"]
-                and float(row["eval_y_deviation"]) <= WALKING_GAIT["eval_y_deviation"]
-                and float(row["eval_com_band"]) <= WALKING_GAIT["eval_com_band"])
-    except (KeyError, ValueError):
-        return False
-
-
-def eval_summary(result) -> list[dict[str, float]]:
-    """Per seed: mean over episodes of return, survival, COM height band, max |y|, distance."""
-    out = []
-    r = jax.tree.map(np.asarray, result)
-    for s in range(r.returns.shape[0]):
-        alive = r.alive[s] > 0
-        com = np.where(alive, r.metrics["com_height"][s], np.nan)
-        y = np.where(alive, np.abs(r.metrics["y_deviation"][s]), np.nan)
-        last = np.maximum(r.lengths[s].astype(int) - 1, 0)
-        dist = r.metrics["forward_distance"][s][np.arange(len(last)), last]
-        out.append({
-            "eval_return": float(np.mean(r.returns[s])),
-            "eval_length": float(np.mean(r.lengths[s])),
-            "eval_com_band": float(np.mean(np.nanmax(com, axis=1) - np.nanmin(com, axis=1))),
-            "eval_com_mean": float(np.nanmean(com)),
-            "eval_y_deviation": float(np.mean(np.nanmax(y, axis=1))),
-            "eval_forward_distance": float(np.mean(dist)),
-        })
-    return out
-
-
 def _train_row(metrics: dict[str, np.ndarray], s: int) -> dict[str, float]:
     row = {}
     for k, v in metrics.items():
@@ -688,7 +649,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
                     evaluate = _compiled(evaluate, seconds)
                     with _timed(seconds, "evaluate"):
                         last_evaluation = (env_steps, evaluate(ts.agent.actor_params, eval_keys))
-                        ev = eval_summary(last_evaluation[1])
+                        ev = eval_summary(last_evaluation[1], env.config.episode_length)
                     for r, e in zip(rows, ev):
                         r.update(e)
                     latest_eval = float(np.mean([e["eval_return"] for e in ev]))
@@ -770,14 +731,6 @@ def make_functions(cfg: dict[str, Any], env) -> tuple[Any, Any, int, Any]:
     return init, train_chunk, per_chunk, evaluate
 
 
-def seed_keys(seeds: list[int]) -> tuple[jax.Array, jax.Array]:
-    """(init keys, evaluation keys), one of each per seed; the evaluation keys are the same at
-    every evaluation. Both depend on the seed alone, so seed 1 trains and is evaluated alike in
-    `--seeds 0 1` and in `--seeds 1`."""
-    return (jnp.stack([jax.random.PRNGKey(s) for s in seeds]),
-            jnp.stack([evaluation_key(s) for s in seeds]))
-
-
 def export_policies(cfg, env, ts, per_seed_eval, directory: Path, pattern: str) -> list[Path]:
     """One policy file per seed, named by `pattern` (fields: seed, env_steps); returns the paths."""
     spec = policy_file.task_spec(env.config)
@@ -791,13 +744,6 @@ def export_policies(cfg, env, ts, per_seed_eval, directory: Path, pattern: str) 
     return paths
 
 
-def evaluation_key(seed: int) -> jax.Array:
-    """The key of every evaluation of `seed`, split over the episodes inside `make_evaluate`, so
-    each evaluation replays the same start states (never those the seed trains from: its
-    training keys descend from PRNGKey(seed))."""
-    return jax.random.PRNGKey(10_000 + int(seed))
-
-
 def finish(cfg, run_dir: Path, env, ts, evaluate, eval_keys, rows, t0: float, seconds: dict[str, float],
            result=None, launch: dict[str, Any] | None = None) -> dict[str, Any]:
     """The final evaluation (`result`, if the loop's last one was at the final step: the same
@@ -807,9 +753,7 @@ def finish(cfg, run_dir: Path, env, ts, evaluate, eval_keys, rows, t0: float, se
     seeds = list(cfg["seeds"])
     if result is None:
         result = evaluate(ts.agent.actor_params, eval_keys)
-    per_seed = eval_summary(result)
-    for p in per_seed:
-        p["walking_gait"] = float(is_walking_gait(p, env.config.episode_length))
+    per_seed = eval_summary(result, env.config.episode_length)
     r = jax.tree.map(np.asarray, result)
     np.savez_compressed(run_dir / "final_eval.npz", seeds=np.array(seeds), returns=r.returns, lengths=r.lengths,
                         rewards=r.rewards, alive=r.alive, **{f"metric_{k}": v for k, v in r.metrics.items()})
@@ -821,18 +765,43 @@ def finish(cfg, run_dir: Path, env, ts, evaluate, eval_keys, rows, t0: float, se
     keys = list(per_seed[0])
     seconds = dict(seconds, finish=time.time() - finish_start)
     wall_time = time.time() - t0
+    env_steps = int(np.asarray(ts.env_steps)[0])
+    for seed, p in zip(seeds, per_seed):
+        p["seed"] = seed
+        p.update(time_to_walk(rows, seed, (env_steps, p["eval_walking_rate"], wall_time)))
+    walked = [p for p in per_seed if p["time_to_walk_env_steps"] is not None]
+    first = min(walked, key=lambda p: p["time_to_walk_env_steps"]) if walked else None
     summary = {
         "algo": cfg["algo"], "n_critics": cfg["n_critics"], "seeds": seeds,
-        "env_steps": int(np.asarray(ts.env_steps)[0]), "wall_clock_s": wall_time,
+        "env_steps": env_steps, "wall_clock_s": wall_time,
         "seconds": {k: round(v, 3) for k, v in seconds.items()},
         **{k: float(np.mean([p[k] for p in per_seed])) for k in keys},
         **{f"{k}_std": float(np.std([p[k] for p in per_seed])) for k in keys},
+        "eval_episodes": int(cfg["eval_episodes"]),
+        # seeds whose final evaluation walks, and the earliest time to walk over the seeds
+        "walking_seeds": sum(walking.seed_walks(p["eval_walking_rate"]) for p in per_seed),
+        "time_to_walk_env_steps": None if first is None else first["time_to_walk_env_steps"],
+        "time_to_walk_s": None if first is None else first["time_to_walk_s"],
         "per_seed": per_seed, "run_dir": str(run_dir),
         **(launch or {}),
     }
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2) + "\n")
     print(format_summary(summary))
     return summary
+
+
+def time_to_walk(rows: list[dict[str, Any]], seed: int, final: tuple[int, float, float]) -> dict[str, Any]:
+    """The first evaluation of `seed` in the metrics `rows` (values as numbers or CSV text) whose
+    walking rate reaches walking.WALKING_RATE_TO_WALK, as env steps and wall-clock seconds (None
+    if none did); `final` (env steps, walking rate, wall clock) is the final evaluation's."""
+    def number(v) -> float:
+        return float(v) if v not in ("", None) else float("nan")
+
+    evaluations = {int(number(r["env_steps"])): (number(r.get("eval_walking_rate")), number(r.get("wall_time")))
+                   for r in rows if int(number(r["seed"])) == seed and np.isfinite(number(r.get("eval_walking_rate")))}
+    evaluations.setdefault(final[0], final[1:])
+    steps = walking.time_to_walk((k, rate) for k, (rate, _) in evaluations.items())
+    return {"time_to_walk_env_steps": steps, "time_to_walk_s": None if steps is None else evaluations[steps][1]}
 
 
 def algo_label(algo: str, n_critics: int) -> str:
@@ -850,15 +819,27 @@ def format_summary(s: dict[str, Any]) -> str:
         f"COM height band        {pm('eval_com_band', '.3f')} m   (mean height {pm('eval_com_mean', '.3f')} m)",
         f"lateral y deviation    {pm('eval_y_deviation', '.3f')} m",
         f"forward distance       {pm('eval_forward_distance', '.2f')} m",
-        f"walking gait           {round(s['walking_gait'] * len(s['seeds']))} of {len(s['seeds'])} seed(s)   "
-        f"(whole episode, >= {WALKING_GAIT['eval_forward_distance']} m, |y| <= {WALKING_GAIT['eval_y_deviation']} m, "
-        f"COM band <= {WALKING_GAIT['eval_com_band']} m)",
+        walking_line(s),
+        f"walking rate per seed  " + ", ".join(
+            f"{p['seed']}: {p['eval_walking_rate'] * 100:.0f} %" + (f" (walked at {p['time_to_walk_env_steps']:,})"
+                                                           if p.get("time_to_walk_env_steps") is not None else "")
+            for p in s["per_seed"]),
         *(["wall clock (process)   " + ", ".join(f"{k} {v:.1f} s" for k, v in s["seconds"].items())]
           if "seconds" in s else []),
         *([f"before the run         {s['startup_s']:.1f} s (imports, flags); "
            f"{s['startup_s'] + s['wall_clock_s']:.1f} s in all"] if s.get("startup_s") is not None else []),
         f"run directory          {s['run_dir']}  (policy.npz, reward_curve.png, metrics.csv)",
     ])
+
+
+def walking_line(s: dict[str, Any]) -> str:
+    """The summary's walking verdict: how many seeds walk at the end, and when the first one did."""
+    std = walking.WALKING_STANDARD
+    first = (f"first at {s['time_to_walk_env_steps']:,} env steps, {s['time_to_walk_s']:.1f} s"
+             if s.get("time_to_walk_env_steps") is not None else "none reached it")
+    return (f"walking (>= {walking.WALKING_RATE_TO_WALK * 100:.0f} % of {s['eval_episodes']} episodes): "
+            f"{s['walking_seeds']} of {len(s['seeds'])} seeds; {first}   (an episode walks: whole episode, "
+            f">= {std.min_forward_distance:g} m, |y| <= {std.max_y_deviation:g} m, COM band <= {std.max_com_band:g} m)")
 
 
 class _progress:

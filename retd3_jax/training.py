@@ -29,9 +29,8 @@ All are accumulated as sums and counts inside the scan, so the means are exact.
 from __future__ import annotations
 
 import dataclasses
-import functools
 import operator
-from typing import Any, Callable
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -46,7 +45,6 @@ from retd3_jax.agents.off_policy import (
     UPDATE_SUMS,
     AgentConfig,
     AgentState,
-    act_deterministic,
     explore,
     init_agent,
     update_many,
@@ -390,102 +388,3 @@ def _seeds_in_lockstep(train_chunk: Callable) -> Callable:
         return shared_counters(ts, tuple(jnp.broadcast_to(c, (n_seeds,)) for c in get_counters(ts))), metrics
 
     return multi_chunk
-
-
-# --------------------------------------------------------------------------------------------
-# Evaluation
-# --------------------------------------------------------------------------------------------
-
-
-@struct.dataclass
-class EvalResult:
-    """Arrays of shape (num_episodes,) or (num_episodes, episode_length).
-
-    After an episode terminates its state is frozen, so traces repeat the final
-    values; `alive` marks the steps that really happened.
-    """
-
-    returns: jax.Array
-    lengths: jax.Array
-    rewards: jax.Array
-    alive: jax.Array
-    metrics: dict[str, jax.Array]
-
-
-def make_evaluate(env: Env, num_episodes: int, episode_length: int) -> Callable[[Any, jax.Array], EvalResult]:
-    """Pure `evaluate(actor_params, key) -> EvalResult` of deterministic episodes.
-
-    Runs `env.unwrapped`: training wrappers would auto-reset mid-trace and
-    truncate on their own clock; here the time limit is `episode_length`.
-    """
-    episodes = _make_episodes(env, num_episodes, episode_length, params_per_episode=False)
-
-    def evaluate(actor_params, key):
-        return episodes(actor_params, jax.random.split(key, num_episodes))
-
-    return evaluate
-
-
-def _make_episodes(env: Env, num_episodes: int, episode_length: int, params_per_episode: bool) -> Callable:
-    """`episodes(actor_params, keys) -> EvalResult`: one deterministic episode per key, each frozen
-    once done; actor_params are shared, or one set per episode (leading axis) if
-    `params_per_episode`. num_episodes is only checked here, for both evaluations.
-
-    The scan runs over a vmapped step rather than a vmap over a scanned episode: the same
-    episodes, a third less tracing and lowering with one seed (the evaluation's part of a
-    launch's compile time; docs/benchmarks.md, "Where the compile time goes")."""
-    if num_episodes < 1 or episode_length < 1:
-        raise ValueError(f"need num_episodes, episode_length >= 1, got {num_episodes}, {episode_length}")
-    base = env.unwrapped
-
-    def step(actor_params, carry):
-        state, running = carry
-        stepped = base.step(state, act_deterministic(actor_params, state.obs))
-        state = jax.tree.map(lambda new, old: jnp.where(running, new, old), stepped, state)
-        trace = (jnp.where(running, state.reward, 0.0), running, state.metrics)
-        return (state, running * (1.0 - state.done)), trace
-
-    batched_step = jax.vmap(step, in_axes=(0 if params_per_episode else None, 0))
-
-    def episodes(actor_params, keys):
-        def body(carry, _):
-            return batched_step(actor_params, carry)
-
-        state = jax.vmap(base.reset)(keys)
-        running = jnp.ones(keys.shape[:1], jnp.float32)
-        _, (rewards, alive, metrics) = jax.lax.scan(body, (state, running), None, length=episode_length)
-        rewards, alive, metrics = jax.tree.map(lambda x: jnp.swapaxes(x, 0, 1), (rewards, alive, metrics))
-        return EvalResult(jnp.sum(rewards, axis=1), jnp.sum(alive, axis=1), rewards, alive, metrics)
-
-    return episodes
-
-
-def make_multi_seed_evaluate(env: Env, num_episodes: int, episode_length: int) -> Callable[[Any, jax.Array], EvalResult]:
-    """`jax.vmap(make_evaluate(...))` over a leading seed axis of actor_params and keys, with the
-    same episodes, but the seeds' episodes batched as one flat axis: one vmap level over the env
-    instead of two, which halves the tracing of the MJX step (`over_seeds` says why that counts)."""
-    episodes = _make_episodes(env, num_episodes, episode_length, params_per_episode=True)
-
-    def evaluate(actor_params, keys):
-        n_seeds = keys.shape[0]
-        episode_keys = jax.vmap(lambda k: jax.random.split(k, num_episodes))(keys)
-        flat_keys = episode_keys.reshape(n_seeds * num_episodes, *episode_keys.shape[2:])
-        flat_params = jax.tree.map(lambda p: jnp.repeat(p, num_episodes, axis=0), actor_params)
-        flat = episodes(flat_params, flat_keys)
-        return jax.tree.map(lambda x: x.reshape(n_seeds, num_episodes, *x.shape[1:]), flat)
-
-    return evaluate
-
-
-@functools.lru_cache(maxsize=16)
-def _jitted_evaluate(base_env: Env, num_episodes: int, episode_length: int):
-    return jax.jit(make_evaluate(base_env, num_episodes, episode_length))
-
-
-def evaluate(env: Env, actor_params: Any, key: jax.Array, num_episodes: int, episode_length: int) -> EvalResult:
-    """Deterministic episodes of env, wrapped or not (see `make_evaluate`).
-
-    Compiled once per (env.unwrapped, num_episodes, episode_length), so a wrapped training env
-    and its base env share the compilation.
-    """
-    return _jitted_evaluate(env.unwrapped, num_episodes, episode_length)(actor_params, key)

@@ -29,7 +29,8 @@ from toy_envs import count_primitive, random_transitions, toy_point_mass, toy_tr
 
 from retd3_jax.agents import AgentConfig  # noqa: E402
 from retd3_jax.agents.off_policy import init_agent, update  # noqa: E402
-from retd3_jax.training import DEVICE_AXIS, TrainConfig, make_evaluate, make_multi_seed  # noqa: E402
+from retd3_jax.evaluation import make_evaluate  # noqa: E402
+from retd3_jax.training import DEVICE_AXIS, TrainConfig, make_multi_seed  # noqa: E402
 
 BASE_ENV, POINT_MASS = toy_point_mass()
 CONFIG = toy_train_config()

@@ -407,8 +407,7 @@ def test_write_video_falls_back_to_gif_without_ffmpeg(tmp_path, monkeypatch):
 
 # --- curves of runs in progress or of metrics files ------------------------------------------------
 
-EVAL_COLUMNS = ["env_steps", "seed", "episode_return", "eval_return", "eval_length", "eval_forward_distance",
-                "eval_y_deviation", "eval_com_band"]
+EVAL_COLUMNS = ["env_steps", "seed", "episode_return", "eval_return", "eval_walking_rate"]
 
 
 def _write_metrics(path: Path, rows: list[list]) -> Path:
@@ -420,16 +419,16 @@ def _write_metrics(path: Path, rows: list[list]) -> Path:
     return path
 
 
-WALK = [600, 5.0, 0.2, 0.03]  # length, distance, max |y|, COM band: meets runner.WALKING_GAIT
-DRIFT = [600, 5.0, 0.9, 0.03]  # too far off the line
+WALK = [0.9375]  # walking rate: 15 of 16 episodes walked, at least 90 %
+DRIFT = [0.875]  # 14 of 16: short of 90 %
 
 
 def test_curves_pool_sources_and_count_walking_seeds(tmp_path, capsys):
-    a = _write_metrics(tmp_path / "a.csv", [[500, 0, 10.0, "", "", "", "", ""],  # a report without an evaluation
+    a = _write_metrics(tmp_path / "a.csv", [[500, 0, 10.0, "", ""],  # a report without an evaluation
                                             [1000, 0, 20.0, 100.0, *WALK], [1000, 1, 21.0, 300.0, *DRIFT],
                                             [2000, 0, 30.0, 400.0, *WALK], [2000, 1, 31.0, 500.0, *WALK]])
     b = _write_metrics(tmp_path / "b.csv", [[1000, 0, 5.0, 200.0, *WALK]])  # seed 0 again: another agent
-    c = _write_metrics(tmp_path / "c.csv", [[1000, 0, 5.0, 50.0, 300, 5.0, 0.1, 0.03]])  # fell at step 300
+    c = _write_metrics(tmp_path / "c.csv", [[1000, 0, 5.0, 50.0, 0.0]])  # no episode walked
     out = tmp_path / "figs" / "curves.png"
     rc = experiments.main(["curves", "--series", f"pooled={a},{b}", str(c), "--out", str(out)])
     assert rc == 0
@@ -440,20 +439,13 @@ def test_curves_pool_sources_and_count_walking_seeds(tmp_path, capsys):
     assert pooled["mean"] == pytest.approx([200.0, 450.0])
     assert pooled["std"] == pytest.approx([float(np.std([100, 300, 200])), 50.0])  # population std
     assert [(e["source"], e["seed"]) for e in pooled["per_seed"][0]] == [(0, 0), (0, 1), (1, 0)]
+    assert [e["walking_rate"] for e in pooled["per_seed"][0]] == [0.9375, 0.875, 0.9375]
     assert data["c"]["walking"] == [0] and data["c"]["mean"] == [50.0]
     table = out.with_suffix(".md").read_text()
     assert "| pooled | 1,000 | 200 ± 82 | 100, 300, 200 | 2/3 |" in table
     assert "| c | 1,000 | 50 ± 0 | 50 | 0/1 |" in table
     assert table in capsys.readouterr().out
     _nonblank(out)
-    # The walking test uses the episode length the run was trained with, from config.json beside the CSV.
-    run = tmp_path / "short_run"
-    _write_metrics(run / "metrics.csv", [[1000, 0, 5.0, 50.0, 300, 5.0, 0.1, 0.03]])
-    (run / "config.json").write_text(json.dumps({"env": {"episode_length": 300}}))
-    rc = experiments.main(["curves", "--series", str(run), "--out", str(tmp_path / "short.png")])
-    assert rc == 0 and json.loads((tmp_path / "short.json").read_text())["short_run"]["walking"] == [1]
-    rc = experiments.main(["curves", "--series", str(c), "--episode-length", "300", "--out", str(tmp_path / "flag.png")])
-    assert rc == 0 and json.loads((tmp_path / "flag.json").read_text())["c"]["walking"] == [1]
 
 
 def test_curves_of_a_run_still_training_are_its_evaluations(exp, tmp_path):
@@ -475,18 +467,17 @@ def test_curves_of_a_run_still_training_are_its_evaluations(exp, tmp_path):
     (["--series", "{missing}"], "no metrics.csv"),
     (["--series", "{empty}"], "no evaluations yet"),
     (["--series", "x={empty}", "x={a}"], "given twice"),
-    (["--series", "{other}"], "not a training metrics file (no seed, eval_return"),
-    (["--series", "{broken_run}"], "config.json: not a readable run config"),
+    (["--series", "{other}"], "(no seed, eval_return, eval_walking_rate column)"),
+    (["--series", "{old}"], "(no eval_walking_rate column)"),
     (["--series", "{a}", "--out", "{tmp}/curves.pdf"], "must end in .png"),
-    (["--series", "{a}", "--episode-length", "0"], "--episode-length must be positive"),
 ])
 def test_curves_refuse_bad_input_with_a_message(tmp_path, capsys, args, message):
     paths = {"missing": tmp_path / "nowhere", "a": _write_metrics(tmp_path / "a.csv", [[1000, 0, 1.0, 2.0, *WALK]]),
-             "empty": _write_metrics(tmp_path / "empty.csv", [[500, 0, 10.0, "", "", "", "", ""]]), "tmp": tmp_path,
-             "other": tmp_path / "other.csv", "broken_run": tmp_path / "broken_run"}
+             "empty": _write_metrics(tmp_path / "empty.csv", [[500, 0, 10.0, "", ""]]), "tmp": tmp_path,
+             "other": tmp_path / "other.csv", "old": tmp_path / "old.csv"}
     paths["other"].write_text("env_steps,loss\n1,2\n")
-    _write_metrics(paths["broken_run"] / "metrics.csv", [[1000, 0, 1.0, 2.0, *WALK]])
-    (paths["broken_run"] / "config.json").write_text("{truncated")
+    # metrics of a run that recorded only means over its episodes: no rate to judge seeds by
+    paths["old"].write_text("env_steps,seed,eval_return,eval_length,eval_forward_distance\n1000,0,2.0,600,5.0\n")
     argv = ["curves", *[a.format(**paths) for a in args]]
     if "--out" not in argv:
         argv += ["--out", str(tmp_path / "c.png")]

@@ -13,7 +13,7 @@ from retd3_jax.agents.off_policy import act_deterministic
 from retd3_jax.agents.ppo import Batch, PPOConfig
 from retd3_jax.envs.wrappers import wrap_for_training
 from retd3_jax.ppo_training import PPOTrainConfig, make_ppo_multi_seed, make_pure_ppo_fns
-from retd3_jax.training import evaluate
+from retd3_jax.evaluation import evaluate
 
 EPISODE_LENGTH = 40
 NUM_EVAL = 128

@@ -127,8 +127,17 @@ def test_a_run_writes_every_artefact(finished_run):
     assert summary["env_steps"] >= 1024 and len(summary["per_seed"]) == 2
     for key in ("eval_return", "eval_com_band", "eval_y_deviation", "wall_clock_s"):
         assert np.isfinite(summary[key]), key
-    for p in summary["per_seed"]:  # a 100-step toy episode is never a walking gait
-        assert p["walking_gait"] == float(runner.is_walking_gait(p, 100)) == 0.0
+    # Per-episode walking rates land in metrics.csv at every evaluation and in the summary; an
+    # untrained actor for 100 steps walks a few metres at most, never 6 m.
+    rates = [float(r["eval_walking_rate"]) for r in rows if r["eval_return"]]
+    assert len(rates) == 4 and rates == [0.0] * 4
+    assert [r["eval_walking_rate"] for r in rows if not r["eval_return"]] == [""] * (len(rows) - 4)
+    for seed, p in zip((0, 1), summary["per_seed"]):
+        assert p["seed"] == seed and p["eval_walking_rate"] == 0.0
+        assert p["time_to_walk_env_steps"] is None and p["time_to_walk_s"] is None
+    assert summary["walking_seeds"] == 0 and summary["time_to_walk_env_steps"] is None
+    assert summary["eval_episodes"] == 1
+    assert "walking (>= 90 % of 1 episodes): 0 of 2 seeds; none reached it" in runner.format_summary(summary)
     # The final evaluation is the loop's last one (same params, same keys), and the summary says
     # where the process's wall clock went.
     last = {int(r["seed"]): r for r in rows if r["eval_return"] and int(r["env_steps"]) == summary["env_steps"]}
@@ -228,16 +237,6 @@ def test_progress_bar_holds_the_last_training_return_and_marks_missing_ones():
         assert bar.bar.n == 300
     finally:
         bar.close()
-
-
-def test_walking_gait_needs_every_threshold():
-    walk = {"eval_length": 600, "eval_forward_distance": 4.5, "eval_y_deviation": 0.3, "eval_com_band": 0.03}
-    assert runner.is_walking_gait(walk, 600)
-    for key, bad in (("eval_length", 599), ("eval_forward_distance", 3.9), ("eval_y_deviation", 0.6),
-                     ("eval_com_band", 0.06)):
-        assert not runner.is_walking_gait({**walk, key: bad}, 600), key
-    assert not runner.is_walking_gait({**walk, "eval_com_band": ""}, 600)  # a row without an evaluation
-    assert not runner.is_walking_gait({"eval_length": 600}, 600)
 
 
 def test_learning_sweep_tabulates_the_runs_evaluations(finished_run, tmp_path):

@@ -11,13 +11,11 @@ from toy_envs import count_primitive, primitive_eqns, toy_point_mass, toy_train_
 
 from retd3_jax.agents import AgentConfig, replay
 from retd3_jax.agents.off_policy import update_many_sampling
+from retd3_jax.evaluation import evaluate, make_evaluate, make_multi_seed_evaluate
 from retd3_jax.training import (
     CONCURRENT_GRAPHS,
     TrainConfig,
-    evaluate,
-    make_evaluate,
     make_multi_seed,
-    make_multi_seed_evaluate,
     make_pure_train_fns,
     make_train_fns,
     over_seeds,
