@@ -1,6 +1,7 @@
 """Where the compile time of a launch goes: tracing + lowering, then XLA compilation, per function.
 
     python -m bench.compile_time --num-envs 4096 --seeds 0 --json OUT.json
+    python -m bench.compile_time --num-envs 4096 --startup --json OUT.json   # and the time before the run
 
 Builds the three functions `train.py` compiles (`retd3_jax.runner.run`: init, the training chunk
 and the evaluation) for the default parallel preset and times, one after the other in this process,
@@ -10,13 +11,21 @@ outside the GIL, so in `runner.run` they overlap). A cold process, no persistent
 Then each compiled function runs twice, timed to completion: the first run of a module pays for
 loading its kernels onto the device (and any lazy setup) on top of the work, so first minus second
 is what a launch spends beyond the steady rate (train.py's "init" phase is init's first run).
-Tracing order matters: a function traced first pays for JAX's caches the later ones reuse. Runs
-on the CPU at toy size (the test does).
+Tracing order matters: a function traced first pays for JAX's caches the later ones reuse.
+
+`--startup` also times, in a fresh interpreter, what a process pays before `train.py` reaches
+`runner.run`: `import jax`, starting the backend (`jax.devices()` and one tiny op; train.py does
+this inside the run, in its "build" phase) and importing the rest of what training needs (mujoco,
+mjx, brax, flax, optax, orbax, the runner). summary.json's `startup_s` is the imports alone, as one
+number. Runs on the CPU at toy size (the test does).
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import subprocess
+import sys
 import time
 
 import jax
@@ -63,6 +72,29 @@ def measure(overrides: dict, lower_only: bool = False) -> dict:
     return dict(result, **about)
 
 
+STARTUP_CHILD = r"""
+import json, time
+t0 = time.time()
+import jax
+t_jax = time.time()
+jax.devices(); jax.numpy.ones(3).block_until_ready()
+t_backend = time.time()
+import mujoco, mujoco.mjx, brax, flax, optax, orbax.checkpoint  # noqa: F401
+import retd3_jax.runner  # noqa: F401
+t_rest = time.time()
+print(json.dumps({"import_jax_s": t_jax - t0, "backend_s": t_backend - t_jax, "import_rest_s": t_rest - t_backend,
+                  "total_s": t_rest - t0, "platform": jax.devices()[0].platform}))
+"""
+
+
+def startup() -> dict:
+    """The time before the run, in a fresh interpreter (see the module's docstring)."""
+    proc = subprocess.run([sys.executable, "-c", STARTUP_CHILD], capture_output=True, text=True, check=False)
+    if proc.returncode != 0:
+        raise RuntimeError(f"the startup child failed:\n{proc.stderr[-2000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1])
+
+
 def physics_sizes(cfg: dict) -> dict:
     """StableHLO lines of the env step as training wraps it and of the bare `mjx.step` it calls
     (five substeps in a `lax.scan`, as the env runs them), both batched over cfg's num_envs: how
@@ -98,13 +130,21 @@ def main(argv: list[str] | None = None) -> dict:
                    help="time tracing + lowering only (no XLA compile, no runs): quick, and the part a warm cache cannot skip")
     p.add_argument("--program-sizes", action="store_true",
                    help="also the StableHLO size of the env step alone and of the bare mjx.step substeps")
+    p.add_argument("--startup", action="store_true",
+                   help="also time import jax, the backend's start and the other imports, in a fresh interpreter")
     p.add_argument("--json", default=None)
     args = p.parse_args(argv)
     overrides = dict(algo=args.algo, num_envs=args.num_envs, seeds=args.seeds, eval_episodes=args.eval_episodes,
                      buffer_size=args.buffer_size, steps_per_chunk=args.steps_per_chunk)
+    # first, while this process holds no device memory: on a GPU the child's backend preallocates
+    started = startup() if args.startup else None
     result = measure(overrides, args.lower_only)
     if args.program_sizes:
         result.update(physics_sizes(runner.resolve_config(dict(overrides, progress=False))))
+    if started is not None:
+        result["startup"] = started
+        print("before the run: " + ", ".join(f"{k.removesuffix('_s')} {v:.2f} s" for k, v in started.items()
+                                             if k.endswith("_s")))
     for name in ("init", "train_chunk", "evaluate"):
         line = f"{name:<12} lower {result[f'{name}_lower_s']:6.1f} s"
         if not args.lower_only:

@@ -21,7 +21,7 @@ as guarded iterations, which the "raw" column does not have); `--profile-envs N`
 of the env step at N envs to locate an env/raw gap.
 
   python -m bench.env_throughput --num-envs 1024 4096 16384 --steps 100 --repeats 5 --json out.json
-  python -m bench.env_throughput --num-envs 8 --steps 5 --repeats 1 --fast-compile --json t.json  # CPU smoke
+  python -m bench.env_throughput --num-envs 8 --steps 5 --repeats 1 --fast-compile --json t.json  # CPU, toy size
 
 The results table is printed last; the JSON is rewritten after every measurement, so a run cut off
 still leaves what it had.
@@ -48,6 +48,7 @@ import mujoco
 import numpy as np
 from mujoco import mjx
 
+from bench.common import memory_stats, peak_bytes
 from retd3_jax import envs, robot
 from retd3_jax.envs import laikago as laikago_module
 from retd3_jax.envs.bounded_solver import fixed_trip_step
@@ -61,7 +62,7 @@ VARIANTS: dict[str, dict[str, Any]] = {
     "iter4_ls10": {"iterations": 4, "ls_iterations": 10},
     "no_joint_limits": {"joint_limits": False},
     # The shipped options, stepped the way the env steps them: the solver's loop as guarded
-    # iterations (retd3_jax/envs/bounded_solver.py), the ceiling the env now compares with.
+    # iterations (retd3_jax/envs/bounded_solver.py), the ceiling for the env's own step.
     "bounded_loop": {"bounded_loop": True},
 }
 
@@ -258,19 +259,6 @@ def shape_of(tree):
     return jax.tree.map(lambda x: jax.ShapeDtypeStruct(x.shape, x.dtype), tree)
 
 
-def memory_stats() -> dict[str, int] | None:
-    try:
-        stats = jax.devices()[0].memory_stats()
-    except Exception:  # backends without allocator stats
-        return None
-    return dict(stats) if stats else None
-
-
-def peak_bytes() -> int | None:
-    stats = memory_stats()
-    return None if stats is None else stats.get("peak_bytes_in_use")
-
-
 def rate_entry(job: Job, times: list[float], batch: int, steps: int, substeps: int, warmup_s: float):
     median = statistics.median(times)
     return {
@@ -305,7 +293,7 @@ def parse_args(argv):
     p.add_argument("--profile-envs", type=int, default=0, help="batch for env-step ablations (0: skip)")
     p.add_argument("--compile-workers", type=int, default=1, help="threads compiling at once")
     p.add_argument("--fast-compile", action="store_true",
-                   help="XLA backend optimization level 0 (CPU smoke runs: quicker compile, slower code)")
+                   help="XLA backend optimization level 0 (toy runs on the CPU: quicker compile, slower code)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)

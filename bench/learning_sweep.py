@@ -8,8 +8,8 @@ Each `--run NAME ARGS` is one `train.py` process (own compile, own run directory
 its KEEP files are deleted (checkpoints, TensorBoard, per-seed policies; `--snapshots` policies are
 kept when the run asks for them) and DIR/sweep.json is rewritten, so a
 sweep cut off part way keeps every finished run. Printed per run: wall clock, and per evaluation
-env steps, return, episode length and forward distance (mean over seeds). Used for the learning
-experiments in docs/training.md; runs on the CPU at toy size (tests/test_train_cli.py).
+env steps, return, episode length, forward distance and walking rate (mean over seeds). Used for
+the learning experiments in docs/training.md; runs on the CPU at toy size (tests/test_train_cli.py).
 
 `--parallel K` runs K processes at once, each given 1/K of the accelerator's memory. Measured on
 the H100 (docs/training.md): four 512-env learners side by side each ran at 27k env steps/s and
@@ -37,7 +37,8 @@ from retd3_jax.figures import read_metrics
 
 ROOT = Path(__file__).resolve().parent.parent
 KEEP = ("config.json", "metrics.csv", "summary.json", "policy.npz", "final_eval.npz")
-EVAL_COLUMNS = ("eval_return", "eval_length", "eval_forward_distance", "eval_y_deviation", "eval_com_band")
+EVAL_COLUMNS = ("eval_return", "eval_length", "eval_forward_distance", "eval_y_deviation", "eval_com_band",
+                "eval_walking_rate")
 
 
 def eval_curve(metrics_csv: Path) -> list[dict]:
@@ -77,7 +78,7 @@ def run_one(name: str, args: list[str], out: Path, timeout: float, parallel: int
     wall = time.time() - start
     run_dir = out / name
     for path in run_dir.iterdir() if run_dir.is_dir() else ():
-        if not kept(path.name, args):  # few small files: the device tool returns a limited number
+        if not kept(path.name, args):  # a sweep keeps what its tables read, not gigabytes of checkpoints
             shutil.rmtree(path) if path.is_dir() else path.unlink()
     curve = eval_curve(run_dir / "metrics.csv") if (run_dir / "metrics.csv").is_file() else []
     summary = {}
@@ -89,10 +90,11 @@ def run_one(name: str, args: list[str], out: Path, timeout: float, parallel: int
         lines += ["   " + line for line in (out / f"{name}.log").read_text().splitlines()[-8:]]
     for p in curve:
         lines.append("   {env_steps:>10} {w:6.0f} s  return {r:8.1f}  length {l:5.0f}  distance {d:5.2f} m  "
-                     "y {y:5.2f} m  COM band {b:5.3f} m".format(
+                     "y {y:5.2f} m  COM band {b:5.3f} m  walking {w_rate:4.2f}".format(
                          env_steps=p["env_steps"], w=p.get("wall_time", float("nan")), r=p.get("eval_return", float("nan")),
                          l=p.get("eval_length", float("nan")), d=p.get("eval_forward_distance", float("nan")),
-                         y=p.get("eval_y_deviation", float("nan")), b=p.get("eval_com_band", float("nan"))))
+                         y=p.get("eval_y_deviation", float("nan")), b=p.get("eval_com_band", float("nan")),
+                         w_rate=p.get("eval_walking_rate", float("nan"))))
     print("\n".join(lines), flush=True)
     return result
 

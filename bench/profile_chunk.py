@@ -165,7 +165,7 @@ def summarise(events: list[dict], wall_s: float, op_names: dict[str, str], top: 
     by_phase = collections.defaultdict(lambda: [0.0, 0])
     by_name = collections.defaultdict(lambda: [0.0, 0, ""])
     by_module = collections.defaultdict(lambda: [0.0, 0])
-    events = sorted(events, key=lambda e: e["ts"])  # once: busy_time, idle_before and other_after sort again, now in O(n)
+    events = sorted(events, key=lambda e: e["ts"])  # once: busy_time, idle_before and other_after sort again, in O(n) on sorted input
     event_phases = [phase_of(e, op_names) for e in events]
     idle = idle_before(events, event_phases)
     for e, phase in zip(events, event_phases):

@@ -1,6 +1,6 @@
 """Per-term reward sizes of three reference behaviours, literal SI units versus our scales.
 
-    python bench/reward_scales.py [--json docs/reward_scales.json]
+    python -m bench.reward_scales [--json OUT.json]
 
 Behaviours, one 600-step episode each from the `home` pose (no joint noise):
   gait   - zero action: the trajectory generator's own trot;

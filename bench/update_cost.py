@@ -5,17 +5,14 @@
 The learner comparison of docs/benchmarks.md times whole training loops. This isolates the part in
 which they differ: `--updates` gradient updates in one `lax.scan` inside one jit, on transitions
 drawn beforehand (the same random batches for every learner; no env, no replay sampling). Ours is
-`off_policy.update_many`, as `training.train_chunk` calls it (and, as `retd3_per_update_cond`, the
-scan of `off_policy.update` that training ran before, a `lax.cond` in every update; as
-`*_draw_in_loop`, `update_many` drawing each update's random numbers inside the loop, as training
-did before `draw_ahead`). Brax's is
-the body of its SAC `sgd_step` (brax.training.agents.sac.train 0.14.2: alpha, critic and actor updates through Brax's
-own `sac_losses` and `gradients.gradient_update_fn`, then the soft target update), assembled from
-Brax's public modules because `train()` keeps it local. Each function is compiled once, run once
-as warm-up, then timed `--repeats` times; reported: median ms per update and the ratio to Brax,
-and per loop body of the compiled module the count of kernel-launching instructions, with how
-many of them only do integer work (PRNG keys, indices): on a GPU at these sizes launches, not
-FLOPs, set the pace.
+`retd3_jax.agents.fused.update_many`, as `training.train_chunk` calls it. Brax's is the body of its
+SAC `sgd_step` (brax.training.agents.sac.train 0.14.2: alpha, critic and actor updates through
+Brax's own `sac_losses` and `gradients.gradient_update_fn`, then the soft target update),
+assembled from Brax's public modules because `train()` keeps it local. Each function is compiled
+once, run once as warm-up, then timed `--repeats` times; reported: median ms per update and the
+ratio to Brax, and per loop body of the compiled module the count of kernel-launching
+instructions, with how many of them only do integer work (PRNG keys, indices): on a GPU at these
+sizes launches, not FLOPs, set the pace.
 Runs on the CPU at toy size in the tests; its numbers mean something only on the GPU.
 """
 
@@ -49,12 +46,16 @@ def random_batches(key: jax.Array, updates: int, batch_size: int) -> dict:
     }
 
 
-def ours(algo: str, n_critics: int | None, batch_size: int, hidden: tuple[int, ...], auto_alpha: bool = False,
-         per_update_cond: bool = False, unroll: int = 1, predraw: bool = True, unroll_critics: bool = False):
+def ours(algo: str, n_critics: int | None, batch_size: int, hidden: tuple[int, ...], auto_alpha: bool = False):
     """(state, run) with run(state, batches) -> state after all the updates, as training does."""
     from retd3_jax import runner
     from retd3_jax.agents import off_policy
     from retd3_jax.agents.replay import Transition
+
+    try:
+        from retd3_jax.agents.fused import update_many
+    except ImportError:  # the fused paths inside the algorithms module
+        from retd3_jax.agents.off_policy import update_many
 
     # the agent train.py would build: the parallel preset's learning rates, policy delay per algorithm
     cfg = runner.resolve_config(dict(algo=algo, n_critics=n_critics if algo == "retd3" else None,
@@ -62,10 +63,7 @@ def ours(algo: str, n_critics: int | None, batch_size: int, hidden: tuple[int, .
     state = off_policy.init_agent(jax.random.PRNGKey(0), OBS_DIM, ACT_DIM, runner.train_config(cfg).agent)
 
     def run(state, batches):
-        if per_update_cond:  # how training ran them before update_many: a lax.cond in every update
-            return jax.lax.scan(lambda s, b: (off_policy.update(s, Transition(**b))[0], None), state, batches)[0]
-        return off_policy.update_many(state, Transition(**batches), unroll=unroll, predraw=predraw,
-                                      unroll_critics=unroll_critics)[0]
+        return update_many(state, Transition(**batches))[0]
 
     return state, run
 
@@ -162,15 +160,10 @@ def time_learner(state, run, batches, repeats: int) -> dict:
 
 
 LEARNERS = {
-    "retd3": lambda a: ours("retd3", a.n_critics, a.batch_size, a.hidden, unroll=a.unroll),
-    "retd3_unrolled_critics": lambda a: ours("retd3", a.n_critics, a.batch_size, a.hidden, unroll=a.unroll,
-                                             unroll_critics=True),
-    "retd3_per_update_cond": lambda a: ours("retd3", a.n_critics, a.batch_size, a.hidden, per_update_cond=True),
-    "retd3_draw_in_loop": lambda a: ours("retd3", a.n_critics, a.batch_size, a.hidden, unroll=a.unroll, predraw=False),
-    "sac_draw_in_loop": lambda a: ours("sac", None, a.batch_size, a.hidden, unroll=a.unroll, predraw=False),
-    "td3": lambda a: ours("td3", None, a.batch_size, a.hidden, unroll=a.unroll),
-    "sac": lambda a: ours("sac", None, a.batch_size, a.hidden, unroll=a.unroll),
-    "sac_auto_alpha": lambda a: ours("sac", None, a.batch_size, a.hidden, auto_alpha=True, unroll=a.unroll),
+    "retd3": lambda a: ours("retd3", a.n_critics, a.batch_size, a.hidden),
+    "td3": lambda a: ours("td3", None, a.batch_size, a.hidden),
+    "sac": lambda a: ours("sac", None, a.batch_size, a.hidden),
+    "sac_auto_alpha": lambda a: ours("sac", None, a.batch_size, a.hidden, auto_alpha=True),
     "brax_sac": lambda a: brax_sac(a.batch_size, a.hidden),
 }
 
@@ -182,11 +175,10 @@ def main(argv: list[str] | None = None) -> dict:
     p.add_argument("--repeats", type=int, default=5)
     p.add_argument("--n-critics", type=int, default=4, help="RE-TD3's N")
     p.add_argument("--hidden", type=int, nargs="+", default=[256, 256])
-    p.add_argument("--unroll", type=int, default=1, help="lax.scan unroll of our update_many (not of Brax's)")
     p.add_argument("--learners", nargs="+", choices=sorted(LEARNERS), default=list(LEARNERS))
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
-    for name in ("batch_size", "updates", "repeats", "n_critics", "unroll"):
+    for name in ("batch_size", "updates", "repeats", "n_critics"):
         if getattr(args, name) < 1:
             p.error(f"--{name.replace('_', '-')} must be positive")
     args.hidden = tuple(args.hidden)
@@ -204,7 +196,7 @@ def main(argv: list[str] | None = None) -> dict:
         for r in results.values():
             r["time_ratio_to_brax_sac"] = r["ms_per_update"] / results["brax_sac"]["ms_per_update"]
     out = {"batch_size": args.batch_size, "updates": args.updates, "repeats": args.repeats, "n_critics": args.n_critics,
-           "unroll": args.unroll, "xla_flags": os.environ.get("XLA_FLAGS", ""),
+           "xla_flags": os.environ.get("XLA_FLAGS", ""),
            "prng_impl": str(jax.config.jax_default_prng_impl),
            "threefry_gpu_kernel_lowering": bool(jax.config.jax_threefry_gpu_kernel_lowering),
            "hidden": list(args.hidden), "device": str(jax.devices()[0].device_kind), "jax": jax.__version__,

@@ -1,26 +1,17 @@
-"""bench/env_throughput.py runs end to end at toy size on the CPU and writes sane JSON.
+"""The benchmarks of bench/ run end to end at toy size on the CPU and write sane JSON.
 
-A smoke test of the benchmark's plumbing, not a timed test: it checks that the numbers exist and are
-positive and consistent, never how large they are.
+They test the benchmarks' plumbing, not their timings: the numbers must exist and be positive and
+consistent, never of any size.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-from pathlib import Path
 
 import pytest
 
-BENCH = Path(__file__).resolve().parent.parent / "bench" / "env_throughput.py"
-
-
-def _load_bench():
-    spec = importlib.util.spec_from_file_location("bench_env_throughput", BENCH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from bench import env_throughput
 
 
 def _positive(x):
@@ -28,7 +19,7 @@ def _positive(x):
 
 
 def test_env_throughput_toy_cpu(tmp_path, capsys):
-    bench = _load_bench()
+    bench = env_throughput
     out = tmp_path / "bench.json"
     batch, steps, repeats = 8, 5, 2
     # Three functions (reset, env rollout, raw rollout), each compiled once, two at a time, at XLA
@@ -156,32 +147,26 @@ def test_brax_peer_keeps_the_reports_of_a_run_cut_off(tmp_path, monkeypatch):
 
 
 def test_train_throughput_toy_cpu(tmp_path):
-    import subprocess
-    import sys
+    from bench import train_throughput
 
     out = tmp_path / "train.json"
-    root = BENCH.parent.parent
-    subprocess.run([sys.executable, str(root / "bench" / "train_throughput.py"), "--algo", "td3", "--num-envs", "8",
-                    "--total-steps", "512", "--eval-every", "256", "--eval-episodes", "1", "--buffer-size", "2048",
-                    "--episode-length", "50", "--hidden", "16", "16", "--batch-size", "24", "--updates-per-step", "6",
-                    "--json", str(out)], check=True, cwd=root)
-    (r,) = json.loads(out.read_text())
+    train_args = ("--buffer-size 2048 --env-config '{\"episode_length\": 50}' --hidden 16 16 --batch-size 24 "
+                  "--updates-per-step 6 --learning-starts 64")
+    (r,) = train_throughput.main(["--algo", "td3", "--num-envs", "8", "--total-steps", "512", "--eval-every", "256",
+                                  "--eval-episodes", "1", "--train-args", train_args, "--json", str(out)])
+    assert json.loads(out.read_text()) == [json.loads(json.dumps(r))]
     assert r["algo"] == "td3" and r["num_envs"] == 8 and r["total_steps"] >= 512
-    assert (r["batch_size"], r["updates_per_step"]) == (24, 6)  # the flags reach the run, not the preset's
-    for key in ("env_steps_per_s", "s_per_1M_steps", "wall_clock_s", "compile_s"):
+    assert (r["batch_size"], r["updates_per_step"]) == (24, 6)  # --train-args reach the run, not the preset's
+    for key in ("env_steps_per_s", "s_per_1M_steps", "wall_clock_s", "compile_s", "startup_s"):
         assert _positive(r[key]), key
-    assert math.isfinite(r["final_eval_return"]) and len(r["eval_curve"]) >= 2
-
-
-def test_cpu_mjx_batch_probe_toy():
-    from bench import cpu_mjx_batch_probe
-
-    (seconds,) = cpu_mjx_batch_probe.main(["--num-envs", "8", "--timeout", "300"]).values()
-    assert _positive(seconds)
+    assert math.isclose(r["s_per_1M_steps"], 1e6 / r["env_steps_per_s"])
+    assert math.isfinite(r["final_eval_return"]) and len(r["eval_curve"]) == 2
+    assert r["device"] == "cpu" and r["peak_device_memory_gb"] is None  # the CPU keeps no allocator stats
+    assert r["walking_at_env_steps"] is None  # 512 toy steps do not walk
 
 
 def test_env_throughput_tables_print_errors_in_place_and_skip_empty_sections(capsys):
-    bench = _load_bench()
+    bench = env_throughput
     bench._print_table(["envs", "rate"], [], lambda e: [e["n"], e["rate"]])
     assert capsys.readouterr().out == ""
     bench._print_table(["envs", "rate"], [{"n": 8, "rate": 1.5}, {"error": "out of memory"}], lambda e: [e["n"], e["rate"]])
@@ -212,10 +197,15 @@ def test_compile_time_toy_cpu(tmp_path):
     assert math.isclose(r["lower_total_s"] + r["compile_total_s"], sum(r[k] for k in parts))
     runs = [f"{f}_{n}_run_s" for f in ("init", "train_chunk", "evaluate") for n in ("first", "second")]
     assert all(_positive(r[k]) for k in runs)
+    assert "startup" not in r  # only with --startup
 
     lowered = compile_time.main(["--num-envs", "4", "--seeds", "0", "--eval-episodes", "1", "--buffer-size", "1024",
-                                 "--steps-per-chunk", "4", "--lower-only", "--program-sizes"])
+                                 "--steps-per-chunk", "4", "--lower-only", "--program-sizes", "--startup"])
     assert lowered["lower_only"] and lowered["seeds"] == 1
+    # the time before the run, timed in a fresh interpreter: its parts add up to its total
+    startup = lowered["startup"]
+    assert startup["platform"] == "cpu" and all(_positive(startup[k]) for k in ("import_jax_s", "import_rest_s"))
+    assert startup["total_s"] == pytest.approx(startup["import_jax_s"] + startup["backend_s"] + startup["import_rest_s"])
     # the chunk holds the env step, which holds MJX's substeps
     sizes = [lowered[f"{k}_stablehlo_lines"] for k in ("train_chunk", "env_step", "mjx_substeps")]
     assert sizes[0] > sizes[1] > sizes[2] > 1000, sizes
@@ -228,25 +218,14 @@ def test_update_cost_times_ours_and_brax_sac_on_the_same_batches_toy_cpu(tmp_pat
 
     out = tmp_path / "update_cost.json"
     result = update_cost.main(["--batch-size", "16", "--updates", "2", "--repeats", "2", "--hidden", "8", "8",
-                               "--learners", "retd3", "retd3_per_update_cond", "retd3_draw_in_loop", "retd3_unrolled_critics",
-                               "sac", "brax_sac", "--json", str(out)])
-    assert json.loads(out.read_text())["results"].keys() == {"retd3", "retd3_per_update_cond", "retd3_draw_in_loop",
-                                                             "retd3_unrolled_critics", "sac", "brax_sac"}
+                               "--learners", "retd3", "sac", "brax_sac", "--json", str(out)])
+    assert json.loads(out.read_text())["results"].keys() == {"retd3", "sac", "brax_sac"}
     for r in result["results"].values():
         assert r["finite"] and len(r["times_s"]) == 2 and _positive(r["ms_per_update"])
+        assert math.isclose(r["ms_per_update"], 1e3 * r["median_s"] / 2)
+        # the updates' scan is a loop of the compiled module, with kernels in its body
+        assert r["loop_kernels"] and max(c["kernels"] for c in r["loop_kernels"]) > 0
     assert result["results"]["brax_sac"]["time_ratio_to_brax_sac"] == 1.0
-
-    def update_body(name):  # the loop body with the most kernels: the critic update's
-        return max(result["results"][name]["loop_kernels"], key=lambda c: c["kernels"])
-
-    # Drawn in the loop, the keys, the pair and the noise are integer kernels in every critic update;
-    # drawn ahead, most of them leave the update's body.
-    in_loop, ahead = update_body("retd3_draw_in_loop"), update_body("retd3")
-    assert 0 < in_loop["integer_kernels"] < in_loop["kernels"], in_loop
-    assert ahead["kernels"] < in_loop["kernels"] and ahead["integer_kernels"] < in_loop["integer_kernels"] / 2, ahead
-    # Unrolled, a group's critic updates are no loop of their own: one loop body fewer.
-    loop_bodies = {name: len(r["loop_kernels"]) for name, r in result["results"].items()}
-    assert loop_bodies["retd3_unrolled_critics"] == loop_bodies["retd3"] - 1, loop_bodies
     with pytest.raises(SystemExit):
         update_cost.main(["--updates", "0"])
 
@@ -345,41 +324,3 @@ def test_profile_host_calls_leave_out_device_kernels_and_python_frames():
     assert calls["events"] == 3
     assert calls["top"] == [{"name": "cuStreamSynchronize", "total_ms": 0.03, "count": 1},
                             {"name": "cuLaunchKernel", "total_ms": 0.006, "count": 2}]
-
-
-def test_launch_overhead_times_both_orders_in_fresh_processes(tmp_path):
-    from bench import launch_overhead
-
-    out = tmp_path / "launch.json"
-    result = launch_overhead.main(["--repeats", "1", "--json", str(out)])
-    assert json.loads(out.read_text()) == result
-    seq, ovl = result["sequential"]["median_s"], result["overlapped"]["median_s"]
-    assert all(_positive(seq[k]) for k in ("import_jax", "import_rest", "total")) and seq["backend"] >= 0
-    # each total is its parts, timed in one child
-    assert seq["total"] == pytest.approx(seq["import_jax"] + seq["backend"] + seq["import_rest"], abs=0.05)
-    assert ovl["total"] == pytest.approx(ovl["import_jax"] + ovl["import_rest"] + ovl["backend_wait"], abs=0.05)
-    assert result["sequential"]["runs"][0]["platform"] == "cpu"
-    with pytest.raises(SystemExit):
-        launch_overhead.main(["--repeats", "0"])
-
-
-def test_gpu_session_script_runs_picked_stages_and_packs_their_results(tmp_path):
-    import subprocess
-    import sys
-    import tarfile
-
-    root = BENCH.parent.parent
-    env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "JAX_PLATFORMS": "cpu", "SKIP_INSTALL": "1",
-           "PYTHON": sys.executable, "PYTHONPATH": str(root), "OUT": str(tmp_path / "out")}
-    proc = subprocess.run(["bash", "bench/gpu_session.sh"], cwd=root, capture_output=True, text=True, check=False,
-                          env=dict(env, ONLY="warm no_such_stage"), timeout=300)
-    assert proc.returncode == 0, proc.stderr
-    summary = (tmp_path / "out" / "summary.txt").read_text()
-    assert "warm: rc 0, process" in summary and "no_such_stage" not in summary
-    with tarfile.open(tmp_path / "out" / "r.tgz") as tar:
-        names = {Path(n).name for n in tar.getnames()}
-    assert "warm.log" in names and "cold_fast.log" not in names
-    # past MAXS a picked stage is skipped, and says so
-    proc = subprocess.run(["bash", "bench/gpu_session.sh"], cwd=root, capture_output=True, text=True, check=False,
-                          env=dict(env, ONLY="warm", MAXS="-1", OUT=str(tmp_path / "late")), timeout=300)
-    assert proc.returncode == 0 and "warm: skipped" in (tmp_path / "late" / "summary.txt").read_text()

@@ -1,4 +1,4 @@
-"""bench/plot_throughput.py: reads the three benchmark JSON shapes, writes a PNG and an exact CSV."""
+"""bench/plots.py: each figure reads the JSON its benchmark writes, draws a PNG, and refuses what it cannot read."""
 
 from __future__ import annotations
 
@@ -8,17 +8,23 @@ from pathlib import Path
 
 import pytest
 
-from bench import plot_throughput
+from bench import plots
 
-DATA = Path(__file__).resolve().parent.parent / "docs" / "data"
-ENV_JSON = DATA / "env_throughput_h100.json"
-TRAIN_JSON = DATA / "train_throughput_h100.json"
+PNG = b"\x89PNG\r\n\x1a\n"
 
 
-def _brax(tmp_path: Path, records) -> Path:
-    path = tmp_path / "brax_sac.json"
-    path.write_text(json.dumps(records))
+def _write(tmp_path: Path, name: str, data) -> Path:
+    path = tmp_path / name
+    path.write_text(json.dumps(data))
     return path
+
+
+def _env_throughput(device="NVIDIA H100 80GB HBM3"):
+    """bench/env_throughput.py's shape: meta, and per size the env's and raw mjx.step's rates."""
+    return {"meta": {"device_kind": device, "device": "cuda:0"},
+            "results": [{"num_envs": n, "env": {"control_steps_per_s": 1000.0 * n},
+                         "raw": {"control_steps_per_s": 1500.0 * n}} for n in (1024, 4096)]
+            + [{"num_envs": 16384, "error": "RESOURCE_EXHAUSTED"}]}
 
 
 def _csv(png: Path) -> dict[tuple[str, int], float]:
@@ -28,137 +34,127 @@ def _csv(png: Path) -> dict[tuple[str, int], float]:
     return {(r["series"], int(r["num_envs"])): float(r["env_steps_per_s"]) for r in rows}
 
 
-def test_real_files_and_brax_peer(tmp_path, capsys):
-    brax = _brax(tmp_path, {"algo": "brax_sac", "num_envs": 4096, "env_steps_per_s": 123456.5,
-                            "device": "NVIDIA H100 80GB HBM3"})
+def test_throughput_reads_all_three_shapes_and_writes_an_exact_csv(tmp_path, capsys):
+    env = _write(tmp_path, "env.json", _env_throughput())
+    train = _write(tmp_path, "train.json", [{"algo": "retd3", "n_critics": 4, "num_envs": 1024, "env_steps_per_s": 2.5e5,
+                                             "device": "NVIDIA H100 80GB HBM3"}])
+    brax = _write(tmp_path, "brax.json", {"algo": "brax_sac", "num_envs": 4096, "env_steps_per_s": 123456.5,
+                                          "device": "NVIDIA H100 80GB HBM3"})
     out = tmp_path / "plots" / "throughput.png"
-    points = plot_throughput.main(["--out", str(out), str(ENV_JSON), str(TRAIN_JSON), str(brax)])
-
-    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    table = _csv(out)
-    assert len(points) == len(table)
-    env, train = json.loads(ENV_JSON.read_text()), json.loads(TRAIN_JSON.read_text())
-    assert {s for s, _ in table} == {"LaikagoWalk env", "raw mjx.step", "ours RE-TD3 N=4 (train)", "Brax SAC (train)"}
-    for r in env["results"]:
-        assert table[("LaikagoWalk env", r["num_envs"])] == r["env"]["control_steps_per_s"]
-        assert table[("raw mjx.step", r["num_envs"])] == r["raw"]["control_steps_per_s"]
-    for r in train:
-        assert table[("ours RE-TD3 N=4 (train)", r["num_envs"])] == r["env_steps_per_s"]
-    assert table[("Brax SAC (train)", 4096)] == 123456.5
-    assert "mixed devices" not in capsys.readouterr().out
+    points = plots.main(["throughput", "--out", str(out), str(env), str(train), str(brax)])
+    assert out.read_bytes()[:8] == PNG
+    assert _csv(out) == {("LaikagoWalk env", 1024): 1.024e6, ("LaikagoWalk env", 4096): 4.096e6,
+                         ("raw mjx.step", 1024): 1.536e6, ("raw mjx.step", 4096): 6.144e6,
+                         ("ours RE-TD3 N=4 (train)", 1024): 2.5e5, ("Brax SAC (train)", 4096): 123456.5}
+    assert len(points) == 6
+    printed = capsys.readouterr().out
+    assert "skipping LaikagoWalk env at num_envs=16384" in printed and "mixed devices" not in printed
 
 
-def test_an_estimated_peer_rate_is_labelled_as_such(tmp_path):
-    brax = _brax(tmp_path, [{"algo": "brax_ppo", "num_envs": 4096, "env_steps_per_s": 7.0, "estimated": True},
-                            {"algo": "brax_sac", "num_envs": 4096, "env_steps_per_s": 5.0}])
-    out = tmp_path / "t.png"
-    plot_throughput.main(["--out", str(out), str(brax)])
-    assert _csv(out) == {("Brax PPO (train, estimated)", 4096): 7.0, ("Brax SAC (train)", 4096): 5.0}
+def test_throughput_labels_estimates_overlap_and_merges_series_across_files(tmp_path, capsys):
+    brax = _write(tmp_path, "b.json", [{"algo": "brax_ppo", "num_envs": 4096, "env_steps_per_s": 7.0, "estimated": True},
+                                       {"algo": "brax_sac", "num_envs": 4096, "env_steps_per_s": 5.0}])
+    plots.main(["throughput", "--out", str(tmp_path / "t.png"), str(brax)])
+    assert _csv(tmp_path / "t.png") == {("Brax PPO (train, estimated)", 4096): 7.0, ("Brax SAC (train)", 4096): 5.0}
+    assert "(bars)" in capsys.readouterr().out  # one size: bars
 
+    runs = _write(tmp_path, "r.json", [{"algo": "retd3", "num_envs": 4096, "env_steps_per_s": 3.0, "overlap_learning": True},
+                                       {"algo": "retd3", "num_envs": 4096, "env_steps_per_s": 2.0, "overlap_learning": False},
+                                       {"num_envs": 1024, "env_steps_per_s": 1.0}])
+    plots.main(["throughput", "--out", str(tmp_path / "o.png"), str(runs)])
+    assert _csv(tmp_path / "o.png") == {("ours RE-TD3 N=4 (train, overlap)", 4096): 3.0,
+                                        ("ours RE-TD3 N=4 (train)", 4096): 2.0, ("ours RE-TD3 N=4 (train)", 1024): 1.0}
+    assert "(lines)" in capsys.readouterr().out
 
-def test_merges_series_across_files_and_warns_on_mixed_devices(tmp_path, capsys):
-    a = tmp_path / "a.json"
-    b = tmp_path / "b.json"
-    a.write_text(json.dumps([{"algo": "td3", "num_envs": 2048, "env_steps_per_s": 2.0, "device": "cpu"}]))
-    b.write_text(json.dumps([{"algo": "td3", "num_envs": 512, "env_steps_per_s": 1.0, "device": "NVIDIA H100"}]))
-    points = plot_throughput.main(["--out", str(tmp_path / "t.png"), str(a), str(b)])
+    a = _write(tmp_path, "a.json", [{"algo": "td3", "num_envs": 2048, "env_steps_per_s": 2.0, "device": "cpu"}])
+    b = _write(tmp_path, "c.json", [{"algo": "td3", "num_envs": 512, "env_steps_per_s": 1.0, "device": "NVIDIA H100"}])
+    points = plots.main(["throughput", "--out", str(tmp_path / "m.png"), str(a), str(b)])
     assert [(p["series"], p["num_envs"]) for p in points] == [("ours TD3 (train)", 512), ("ours TD3 (train)", 2048)]
     assert "different devices" in capsys.readouterr().out
 
 
-def test_overlap_runs_are_a_series_of_their_own(tmp_path):
-    runs = tmp_path / "runs.json"
-    runs.write_text(json.dumps([
-        {"algo": "retd3", "num_envs": 4096, "env_steps_per_s": 3.0, "overlap_learning": True},
-        {"algo": "retd3", "num_envs": 4096, "env_steps_per_s": 2.0, "overlap_learning": False},
-        {"algo": "retd3", "num_envs": 1024, "env_steps_per_s": 1.0},
-    ]))
-    plot_throughput.main(["--out", str(tmp_path / "t.png"), str(runs)])
-    assert _csv(tmp_path / "t.png") == {("ours RE-TD3 N=4 (train, overlap)", 4096): 3.0,
-                                        ("ours RE-TD3 N=4 (train)", 4096): 2.0, ("ours RE-TD3 N=4 (train)", 1024): 1.0}
-
-
-def test_unrecognised_shape_and_missing_file(tmp_path):
-    bad = tmp_path / "weird.json"
-    bad.write_text(json.dumps({"hello": [1, 2, 3]}))
-    with pytest.raises(SystemExit, match="weird.json"):
-        plot_throughput.main(["--out", str(tmp_path / "t.png"), str(bad)])
-    with pytest.raises(SystemExit, match="nope.json"):
-        plot_throughput.main(["--out", str(tmp_path / "t.png"), str(tmp_path / "nope.json")])
+def test_throughput_refuses_unknown_shapes_missing_and_broken_files_by_name(tmp_path):
+    bad = _write(tmp_path, "weird.json", {"hello": [1, 2, 3]})
     broken = tmp_path / "broken.json"
     broken.write_text("{not json")
-    with pytest.raises(SystemExit, match="broken.json"):
-        plot_throughput.main(["--out", str(tmp_path / "t.png"), str(broken)])
+    for path in (bad, tmp_path / "nope.json", broken):
+        with pytest.raises(SystemExit, match=path.name):
+            plots.main(["throughput", "--out", str(tmp_path / "t.png"), str(path)])
+    none = _write(tmp_path, "none.json", [{"algo": "brax_ppo", "num_envs": 1024, "env_steps_per_s": None}])
+    with pytest.raises(SystemExit, match="no points"):
+        plots.main(["throughput", "--out", str(tmp_path / "t.png"), str(none)])
 
 
-def test_none_rate_is_skipped(tmp_path, capsys):
-    brax = _brax(tmp_path, [{"algo": "brax_ppo", "num_envs": 1024, "env_steps_per_s": None},
-                            {"algo": "brax_ppo", "num_envs": 4096, "env_steps_per_s": 5e5}])
-    out = tmp_path / "t.png"
-    points = plot_throughput.main(["--out", str(out), str(brax)])
-    assert [(p["series"], p["num_envs"]) for p in points] == [("Brax PPO (train)", 4096)]
-    assert _csv(out) == {("Brax PPO (train)", 4096): 5e5}
-    assert "skipping Brax PPO (train) at num_envs=1024" in capsys.readouterr().out
+def _summary(timeline: bool) -> dict:
+    """A train.py summary.json's launch entries: phases, and the timeline of the launch's events."""
+    out = {"wall_clock_s": 30.0, "startup_s": 4.0,
+           "seconds": {"build": 2.0, "init": 1.0, "compile": 12.0, "train": 12.0, "evaluate": 1.5, "checkpoint": 0.5,
+                       "finish": 0.8}}
+    if timeline:
+        out["timeline_s"] = {"built": 2.0, "chunk lowered": 7.0, "init compiled": 8.0, "init ran": 9.5,
+                             "metrics log opened": 9.0, "evaluation lowered": 10.0, "chunk compiled": 14.0,
+                             "evaluation compiled": 15.0, "training starts": 14.5, "first chunk done": 15.5,
+                             "training done": 28.0}
+    return out
 
 
-def test_points_at_one_size_are_drawn_as_bars_and_several_sizes_as_lines(tmp_path, capsys):
-    one = _brax(tmp_path, [{"algo": "brax_sac", "num_envs": 4096, "env_steps_per_s": 5.0},
-                           {"algo": "retd3", "num_envs": 4096, "env_steps_per_s": 6.0}])
-    out = tmp_path / "bars.png"
-    plot_throughput.main(["--out", str(out), str(one)])
-    assert "(bars)" in capsys.readouterr().out and out.read_bytes()[:4] == b"\x89PNG"
-    plot_throughput.main(["--out", str(tmp_path / "lines.png"), str(TRAIN_JSON)])
-    assert "(lines)" in capsys.readouterr().out
-
-
-def test_launch_plot_cuts_each_run_at_its_timeline_or_its_phases(tmp_path, capsys):
-    from bench import plot_launch
-
-    with_timeline = json.loads((DATA / "h200_2026-12-21" / "host_b" / "ab_new2.summary.json").read_text())
-    phases_only = json.loads((DATA / "h100_2026-12-21" / "cold_fast.summary.json").read_text())
-    assert "timeline_s" not in phases_only
-    for summary in (with_timeline, phases_only):
-        segs = plot_launch.segments_of(summary)
-        # contiguous, in order, from the process's start to the end of the summary's wall clock
-        assert segs[0][1] == 0.0
-        assert all(a[2] == pytest.approx(b[1]) for a, b in zip(segs, segs[1:]))
-        assert all(end >= start for _, start, end, _ in segs)
-        end = (summary.get("startup_s") or 0.0) + summary["wall_clock_s"]
-        if "timeline_s" in summary:
-            assert segs[-1][2] == pytest.approx(end, abs=0.01)
-        else:  # the phases leave small untimed gaps
-            assert 0.95 * end <= segs[-1][2] <= end
-    labels = [s[0] for s in plot_launch.segments_of(with_timeline)]
-    assert labels[0] == "before the run" and "compile the chunk" in labels
+@pytest.mark.parametrize("timeline", [True, False])
+def test_launch_cuts_each_run_at_its_timeline_or_its_phases(tmp_path, timeline):
+    summary = _summary(timeline)
+    segs = plots.segments_of(summary)
+    # contiguous, in order, from the process's start
+    assert segs[0][:3] == ("before the run", 0.0, 4.0)
+    assert all(a[2] == pytest.approx(b[1]) for a, b in zip(segs, segs[1:]))
+    assert all(end >= start for _, start, end, _ in segs)
+    if timeline:  # to the end of the summary's wall clock
+        assert segs[-1][2] == pytest.approx(4.0 + 30.0)
+        assert [s[0] for s in segs][1:4] == ["build", "trace + lower the chunk", "compile the chunk"]
+        assert segs[3][1:3] == (4.0 + 7.0, 4.0 + 14.0)
+    else:  # the phases, one after the other: what they leave untimed is missing at the end
+        assert segs[-1][2] == pytest.approx(4.0 + sum(summary["seconds"].values()))
     out = tmp_path / "launch.png"
-    plot_launch.main([f"new={DATA / 'h200_2026-12-21' / 'host_b' / 'ab_new2.summary.json'}",
-                      f"h100={DATA / 'h100_2026-12-21' / 'cold_fast.summary.json'}", "--out", str(out)])
-    assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    not_a_summary = tmp_path / "x.json"
-    not_a_summary.write_text("{}")
-    for bad in (["no-label.json"], [f"x={not_a_summary}"], [f"x={tmp_path / 'missing.json'}"]):
-        with pytest.raises(SystemExit):
-            plot_launch.main(bad + ["--out", str(out)])
-    assert "not a train.py summary.json" in capsys.readouterr().err
+    path = _write(tmp_path, "summary.json", summary)
+    runs = plots.main(["launch", f"a=b={path}", "--out", str(out)])
+    assert [label for label, _ in runs] == ["a=b"] and out.read_bytes()[:8] == PNG
 
 
-def test_profile_plot_splits_each_loop_into_env_and_the_rest_kernels_and_idle(tmp_path):
-    from bench import plot_profile
+def test_launch_refuses_what_is_not_a_summary(tmp_path):
+    not_a_summary = _write(tmp_path, "x.json", {})
+    out = tmp_path / "launch.png"
+    for bad, message in ((["no-label.json"], "LABEL=JSON"), ([f"x={not_a_summary}"], "not a train.py summary.json"),
+                         ([f"x={tmp_path / 'missing.json'}"], "no such file")):
+        with pytest.raises(SystemExit, match=message):
+            plots.main(["launch", *bad, "--out", str(out)])
 
-    run = DATA / "h200_2026-12-21_s28" / "call2"
-    ours, brax = (json.loads((run / f).read_text()) for f in ("ours_prof.json", "brax_prof.json"))
-    for profile, phases, steps in ((ours, ours["phases"], ours["steps_per_chunk"]),
-                                   (brax, brax["training_epoch"]["phases"], brax["batched_env_steps_in_window"])):
-        parts = plot_profile.per_step(profile)
-        assert list(parts) == [label for label, _ in plot_profile.PARTS]
-        # every phase's kernels and idle land in exactly one part
-        total = sum(v["kernel_s"] + v["idle_before_s"] for v in phases.values())
-        assert sum(parts.values()) == pytest.approx(1e3 * total / steps)
-        assert parts["env step: kernels"] == pytest.approx(1e3 * phases["env_step"]["kernel_s"] / steps)
+
+def _profile(tmp_path: Path, brax: bool) -> Path:
+    """A profile as bench/profile_chunk.py (ours) or brax_peer.py --profile-report writes it, its
+    phases summarised by profile_chunk.summarise from kernel events named by their HLO scopes."""
+    from bench.profile_chunk import hlo_op_names, summarise
+
+    hlo = ('  %fusion.1 = f32[4]{0} fusion(f32[4]{0} %p), metadata={op_name="jit(f)/env_step/add"}\n'
+           '  %fusion.2 = f32[4]{0} fusion(f32[4]{0} %p), metadata={op_name="jit(f)/learn/critic_update/dot"}\n')
+    # per batched step: env 3 us, 1 us idle before the learner's 4 us, 2 us idle before the next env kernel
+    events = [{"name": name, "ts": t, "dur": d, "args": {}}
+              for step in range(2) for name, t, d in (("fusion_1", 10 * step, 3), ("fusion_2", 10 * step + 4, 4))]
+    summary = summarise(events, 20e-6, hlo_op_names(hlo))
+    data = ({"training_epoch": summary, "batched_env_steps_in_window": 2} if brax
+            else {**summary, "steps_per_chunk": 2})
+    return _write(tmp_path, f"{'brax' if brax else 'ours'}.json", data)
+
+
+def test_profile_splits_each_loop_into_env_and_the_rest_kernels_and_idle(tmp_path):
+    ours, brax = _profile(tmp_path, brax=False), _profile(tmp_path, brax=True)
     out = tmp_path / "profile.png"
-    bars = plot_profile.main([f"ours, N = 4={run / 'ours_prof.json'}", f"Brax={run / 'brax_prof.json'}", "--out", str(out)])
-    assert list(bars) == ["ours, N = 4", "Brax"] and out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
-    old_profile = DATA / "h100_2026-12-21_s27" / "host4_profile" / "ours_prof.json"  # before idle times
-    for bad in (["no-label.json"], [f"x={tmp_path / 'missing.json'}"], [f"x={old_profile}"]):
+    bars = plots.main(["profile", f"ours, N = 4={ours}", f"Brax={brax}", "--out", str(out)])
+    assert list(bars) == ["ours, N = 4", "Brax"] and out.read_bytes()[:8] == PNG
+    # 3 us of env kernels per step; the 2 us gap before the second env kernel, over 2 steps; the
+    # learner's 4 us and the 1 us before each of its kernels
+    expected = {"env step: kernels": 3e-3, "env step: GPU idle": 1e-3, "the rest: kernels": 4e-3,
+                "the rest: GPU idle": 1e-3}
+    for parts in bars.values():
+        assert parts == pytest.approx(expected)
+    no_idle = _write(tmp_path, "old.json", {"phases": {"env_step": {"kernel_s": 1.0}}, "steps_per_chunk": 2})
+    for bad in (["no-label.json"], [f"x={tmp_path / 'missing.json'}"], [f"x={no_idle}"]):
         with pytest.raises(SystemExit):
-            plot_profile.main(bad + ["--out", str(out)])
+            plots.main(["profile", *bad, "--out", str(out)])
