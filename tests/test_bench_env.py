@@ -102,6 +102,83 @@ def test_brax_peer_sac_runs_on_our_env_toy_cpu(tmp_path):
     assert math.isfinite(result["final_eval_reward"])
 
 
+def test_our_evaluation_of_a_peer_runs_train_py_episodes_with_the_peers_actions():
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from bench import brax_peer
+    from retd3_jax import envs
+    from retd3_jax.agents import off_policy
+
+    make_evaluate, evaluation_key, _, _ = brax_peer._evaluation_api()
+    module = __import__(make_evaluate.__module__, fromlist=["act_deterministic"])
+    env = envs.make("LaikagoWalk", episode_length=5)
+    agent = off_policy.init_agent(jax.random.PRNGKey(0), env.observation_size, env.action_size,
+                                  off_policy.AgentConfig(hidden=(8, 8)))
+    key = evaluation_key(3)
+    ours = jax.jit(make_evaluate(env, 2, 5))(agent.actor_params, key)
+    # our actor as "the peer's policy": the very episodes train.py's evaluation runs
+    peer = brax_peer.policy_evaluation(env, 2, 5, off_policy.act_deterministic)(agent.actor_params, key)
+    for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(peer)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert module.act_deterministic is off_policy.act_deterministic  # put back after tracing
+    # another policy's actions are what the episodes run
+    zero = brax_peer.policy_evaluation(env, 2, 5, lambda params, obs: jnp.zeros(env.action_size) * params)(1.0, key)
+    assert not np.allclose(np.asarray(zero.rewards), np.asarray(ours.rewards))
+    row = brax_peer.walking_summary(zero, 5)
+    assert row["eval_return"] == pytest.approx(float(np.mean(zero.returns))) and row["eval_length"] == 5.0
+    assert row["eval_walking_rate"] == 0.0  # 5 steps walk nowhere
+
+
+def test_brax_ppo_judged_by_our_evaluation_writes_train_py_metrics_toy_cpu(tmp_path):
+    import csv
+
+    from brax.training import acting
+
+    from bench import brax_peer
+
+    evaluator = acting.Evaluator
+    metrics, info = tmp_path / "run" / "metrics.csv", tmp_path / "info.json"
+    result = brax_peer.main(["--algo", "ppo", "--num-envs", "4", "--ppo-minibatches", "2", "--unroll-length", "5",
+                             "--ppo-epochs", "1", "--hidden", "8", "--total-steps", "80", "--walk-eval-every", "40",
+                             "--eval-episodes", "2", "--episode-length", "20", "--seed", "3", "--metrics-csv",
+                             str(metrics), "--info-json", str(info), "--json", str(tmp_path / "brax.json")])
+    assert acting.Evaluator is evaluator  # Brax's own evaluator is back
+    with metrics.open() as f:
+        rows = list(csv.DictReader(f))
+    # reports at 0 and after each 40-step epoch; 2 trajectories x 5 steps x 2 minibatches per training step
+    assert [int(r["env_steps"]) for r in rows] == [0, 40, 80] and {r["seed"] for r in rows} == {"3"}
+    assert [float(r["updates"]) for r in rows] == [0.0, 4.0, 4.0]  # 2 training steps x 2 minibatches x 1 epoch
+    assert rows[0]["steps_per_sec"] == "" and float(rows[-1]["steps_per_sec"]) > 0
+    for r in rows:
+        assert 0.0 <= float(r["eval_walking_rate"]) <= 1.0 and 0 < float(r["eval_length"]) <= 20
+    # what Brax reported as its evaluation reward is our evaluation's return
+    assert [rep[2] for rep in result["reports"]] == pytest.approx([float(r["eval_return"]) for r in rows])
+    assert result["eval_env"] == "ours, 2 episodes" and result["brax"]["num_minibatches"] == 2
+    assert json.loads(info.read_text())["peak_bytes_in_use"] is None  # the CPU keeps no allocator stats
+    with pytest.raises(SystemExit, match="--updates-per-step"):
+        brax_peer.parse_args(["--algo", "ppo", "--updates-per-step", "4"])
+
+
+def test_brax_peer_settings_cite_playground_and_flags_override_them():
+    from bench import brax_peer
+
+    ppo = brax_peer.resolve_settings(brax_peer.parse_args(["--algo", "ppo", "--settings", "playground"]))
+    assert (ppo["num_envs"], ppo["batch_size"], ppo["num_minibatches"], ppo["unroll_length"]) == (8192, 256, 32, 20)
+    assert (ppo["num_updates_per_batch"], ppo["discounting"], ppo["entropy_cost"]) == (4, 0.97, 1e-2)
+    assert ppo["policy_hidden"] == ppo["value_hidden"] == (512, 256, 128) and ppo["normalize_observations"]
+    sac = brax_peer.resolve_settings(brax_peer.parse_args(["--algo", "sac", "--settings", "playground", "--num-envs", "64"]))
+    assert (sac["num_envs"], sac["batch_size"], sac["grad_updates_per_step"], sac["learning_rate"]) == (64, 512, 8, 1e-3)
+    matched = brax_peer.resolve_settings(brax_peer.parse_args(["--algo", "ppo", "--num-envs", "64", "--hidden", "32"]))
+    assert matched["batch_size"] == 8 and matched["policy_hidden"] == (32,)  # num_envs / minibatches, as ours
+    assert brax_peer.updates_at(sac, "sac", 64 * 200) == (200 - 8192 // 64) * 8  # none during the replay prefill
+    assert brax_peer.updates_at(ppo, "ppo", 2 * 256 * 20 * 32) == 2 * 4 * 32
+    # reports no closer than Brax's epochs: PPO 10 training steps of 163,840 env steps, SAC one batched env step
+    assert brax_peer.evaluations_every(ppo, "ppo", 20_000_000, 250_000) == (14, 1_638_400)
+    assert brax_peer.evaluations_every(sac, "sac", 1_008_192, 100_000) == (11, 100_032)  # 8192 prefill steps first
+
+
 def test_brax_peer_reads_the_training_epoch_from_the_largest_dumped_module_that_steps_the_env(tmp_path):
     from bench import brax_peer
     from bench.brax_peer import training_op_names
@@ -182,6 +259,8 @@ def test_brax_peer_ppo_batch_matches_ours_and_refuses_what_brax_would_assert_on(
         ppo_batch_size(4096, 8, 256)  # 256 x 8 = 2048: the batch that made Brax assert on the H100
     with pytest.raises(SystemExit, match="--ppo-minibatches"):
         ppo_batch_size(4, 8)
+    with pytest.raises(SystemExit, match="--batch-size"):
+        ppo_batch_size(4096, 8, 100)
 
 
 def test_compile_time_toy_cpu(tmp_path):
@@ -324,3 +403,49 @@ def test_profile_host_calls_leave_out_device_kernels_and_python_frames():
     assert calls["events"] == 3
     assert calls["top"] == [{"name": "cuStreamSynchronize", "total_ms": 0.03, "count": 1},
                             {"name": "cuLaunchKernel", "total_ms": 0.006, "count": 2}]
+
+
+def test_run_gpu_runs_the_stages_picked_records_them_and_skips_those_done_on_a_rerun(tmp_path):
+    import os
+    import subprocess
+
+    from bench.common import ROOT
+
+    # a stand-in interpreter: records each benchmark's arguments, writes its result file, fails where asked
+    fake = tmp_path / "python"
+    fake.write_text('#!/bin/sh\necho "$@" >> "$CALLS"\n'
+                    'case " $* " in *" $FAIL "*) exit 3;; esac\n'
+                    'while [ $# -gt 0 ]; do case $1 in --json|--out) echo "{}" > "$2";; esac; shift; done\n')
+    fake.chmod(0o755)
+    out, calls = tmp_path / "results", tmp_path / "calls.txt"
+    env = dict(os.environ, PYTHON=str(fake), CALLS=str(calls), NUM_ENVS="64", FAIL="bench.brax_peer")
+
+    def run(*stages):
+        return subprocess.run(["bash", "bench/run_gpu.sh", str(out), *stages], capture_output=True, text=True,
+                              env=env, timeout=60, cwd=ROOT)
+
+    proc = run("compile_time", "train_td3", "brax_sac")
+    assert proc.returncode == 0, proc.stderr
+    lines = calls.read_text().splitlines()
+    assert lines == [f"-m bench.compile_time --num-envs 64 --startup --json {out}/compile_time.json",
+                     f"-m bench.train_throughput --algo td3 --num-envs 64 --total-steps 2000000 --eval-every 1000000 "
+                     f"--json {out}/train_td3.json",
+                     f"-m bench.brax_peer --algo sac --settings matched --num-envs 64 --batch-size 4096 "
+                     f"--updates-per-step 16 --total-steps 5e6 --num-evals 10 --json {out}/brax_sac.json"]
+    assert (out / "compile_time.json").is_file() and (out / "compile_time.log").is_file()
+    ledger = (out / "stages.txt").read_text()
+    assert "compile_time: rc 0, " in ledger and "brax_sac: rc 3, " in ledger
+    # again: the stages that ended well are skipped, the failed one runs again
+    proc = run("compile_time", "train_td3", "brax_sac")
+    assert calls.read_text().splitlines()[3:] == [lines[2]]
+    assert "compile_time: done already" in proc.stdout
+    proc = run("no_such_stage")
+    assert proc.returncode == 2 and "unknown stage no_such_stage" in proc.stderr
+    assert len(calls.read_text().splitlines()) == 4
+    # without stages: all of them, in order, but for those done
+    env["FAIL"] = "nothing"
+    run()
+    called = calls.read_text().splitlines()[4:]
+    assert [line.split()[1] for line in called] == ["bench.env_throughput", *["bench.train_throughput"] * 3,
+                                                    "bench.brax_peer", "bench.brax_peer", "bench.time_to_walk"]
+    assert "--algo retd3 --num-envs 1024 4096 16384 " in called[1]
