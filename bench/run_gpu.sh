@@ -26,7 +26,7 @@ if (( $# < 1 )); then
   echo "usage: bash bench/run_gpu.sh RESULTS_DIR [STAGE ...]" >&2
   exit 2
 fi
-OUT=$1
+RESULTS=$1
 shift
 PY=${PYTHON:-python3}
 N=${NUM_ENVS:-4096}
@@ -36,8 +36,8 @@ PICKED=("$@")
 for s in "${PICKED[@]}"; do
   [[ " ${STAGES[*]} " == *" $s "* ]] || { echo "unknown stage $s; stages: ${STAGES[*]}" >&2; exit 2; }
 done
-mkdir -p "$OUT"
-LEDGER="$OUT/stages.txt"
+mkdir -p "$RESULTS"
+LEDGER="$RESULTS/stages.txt"
 touch "$LEDGER"
 
 stage() {  # stage NAME COMMAND...: run it if picked and not done already; log and time it
@@ -50,23 +50,23 @@ stage() {  # stage NAME COMMAND...: run it if picked and not done already; log a
   fi
   echo "$name: $*"
   t0=$(date +%s)
-  timeout "${STAGE_TIMEOUT:-7200}" "$@" >"$OUT/$name.log" 2>&1
+  timeout "${STAGE_TIMEOUT:-7200}" "$@" >"$RESULTS/$name.log" 2>&1
   rc=$?
   echo "$name: rc $rc, $(( $(date +%s) - t0 )) s" | tee -a "$LEDGER"
 }
 
 stage env_throughput "$PY" -m bench.env_throughput --num-envs 1024 4096 16384 --steps 100 --repeats 5 \
-  --json "$OUT/env_throughput.json"
-stage compile_time "$PY" -m bench.compile_time --num-envs "$N" --startup --json "$OUT/compile_time.json"
+  --json "$RESULTS/env_throughput.json"
+stage compile_time "$PY" -m bench.compile_time --num-envs "$N" --startup --json "$RESULTS/compile_time.json"
 for algo in retd3 td3 sac ppo; do
   sizes=$N
   [[ $algo == retd3 ]] && sizes="1024 4096 16384"
   # shellcheck disable=SC2086  # the sizes are separate arguments
   stage "train_$algo" "$PY" -m bench.train_throughput --algo "$algo" --num-envs $sizes --total-steps 2000000 \
-    --eval-every 1000000 --json "$OUT/train_$algo.json"
+    --eval-every 1000000 --json "$RESULTS/train_$algo.json"
 done
 stage brax_sac "$PY" -m bench.brax_peer --algo sac --settings matched --num-envs "$N" --batch-size 4096 \
-  --updates-per-step 16 --total-steps 5e6 --num-evals 10 --json "$OUT/brax_sac.json"
+  --updates-per-step 16 --total-steps 5e6 --num-evals 10 --json "$RESULTS/brax_sac.json"
 stage brax_ppo "$PY" -m bench.brax_peer --algo ppo --settings matched --num-envs "$N" --total-steps 1e7 \
-  --num-evals 10 --json "$OUT/brax_ppo.json"
-stage time_to_walk "$PY" -m bench.time_to_walk --out "$OUT/time_to_walk.jsonl" --seeds 0 1 2 3 4 --num-envs "$N" --warm
+  --num-evals 10 --json "$RESULTS/brax_ppo.json"
+stage time_to_walk "$PY" -m bench.time_to_walk --out "$RESULTS/time_to_walk.jsonl" --seeds 0 1 2 3 4 --num-envs "$N" --warm

@@ -104,7 +104,6 @@ def test_brax_peer_sac_runs_on_our_env_toy_cpu(tmp_path):
 
 def test_our_evaluation_of_a_peer_runs_train_py_episodes_with_the_peers_actions():
     import jax
-    import jax.numpy as jnp
     import numpy as np
 
     from bench import brax_peer
@@ -118,16 +117,19 @@ def test_our_evaluation_of_a_peer_runs_train_py_episodes_with_the_peers_actions(
                                   off_policy.AgentConfig(hidden=(8, 8)))
     key = evaluation_key(3)
     ours = jax.jit(make_evaluate(env, 2, 5))(agent.actor_params, key)
-    # our actor as "the peer's policy": the very episodes train.py's evaluation runs
-    peer = brax_peer.policy_evaluation(env, 2, 5, off_policy.act_deterministic)(agent.actor_params, key)
-    for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(peer)):
+    traced = []
+
+    def peer_policy(params, obs):  # our actor as "the peer's policy", noting that it was asked
+        traced.append(obs.shape)
+        return off_policy.act_deterministic(params, obs)
+
+    peer = brax_peer.policy_evaluation(env, 2, 5, peer_policy)(agent.actor_params, key)
+    assert traced == [(env.observation_size,)]  # the episodes took their actions from it (one obs per episode)
+    for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(peer)):  # the very episodes train.py's evaluation runs
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert module.act_deterministic is off_policy.act_deterministic  # put back after tracing
-    # another policy's actions are what the episodes run
-    zero = brax_peer.policy_evaluation(env, 2, 5, lambda params, obs: jnp.zeros(env.action_size) * params)(1.0, key)
-    assert not np.allclose(np.asarray(zero.rewards), np.asarray(ours.rewards))
-    row = brax_peer.walking_summary(zero, 5)
-    assert row["eval_return"] == pytest.approx(float(np.mean(zero.returns))) and row["eval_length"] == 5.0
+    row = brax_peer.walking_summary(peer, 5)
+    assert row["eval_return"] == pytest.approx(float(np.mean(peer.returns))) and row["eval_length"] == 5.0
     assert row["eval_walking_rate"] == 0.0  # 5 steps walk nowhere
 
 
