@@ -58,6 +58,7 @@ from __future__ import annotations
 import argparse
 import csv
 import functools
+import io
 import json
 import os
 import signal
@@ -281,12 +282,12 @@ class MetricsCsv:
 
     def add(self, row: dict) -> None:
         self.rows.append({"seed": self.seed, **row})
-        names = list(dict.fromkeys(k for r in self.rows for k in r))
+        text = io.StringIO(newline="")
+        writer = csv.DictWriter(text, fieldnames=list(dict.fromkeys(k for r in self.rows for k in r)), restval="")
+        writer.writeheader()
+        writer.writerows(self.rows)
         tmp = self.path.with_suffix(".tmp")
-        with tmp.open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=names, restval="")
-            writer.writeheader()
-            writer.writerows(self.rows)
+        tmp.write_text(text.getvalue())
         tmp.replace(self.path)
 
 
