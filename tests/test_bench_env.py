@@ -1,26 +1,17 @@
-"""bench/env_throughput.py runs end to end at toy size on the CPU and writes sane JSON.
+"""The benchmarks of bench/ run end to end at toy size on the CPU and write sane JSON.
 
-A smoke test of the benchmark's plumbing, not a timed test: it checks that the numbers exist and are
-positive and consistent, never how large they are.
+They test the benchmarks' plumbing, not their timings: the numbers must exist and be positive and
+consistent, never of any size.
 """
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
-from pathlib import Path
 
 import pytest
 
-BENCH = Path(__file__).resolve().parent.parent / "bench" / "env_throughput.py"
-
-
-def _load_bench():
-    spec = importlib.util.spec_from_file_location("bench_env_throughput", BENCH)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+from bench import env_throughput
 
 
 def _positive(x):
@@ -28,7 +19,7 @@ def _positive(x):
 
 
 def test_env_throughput_toy_cpu(tmp_path, capsys):
-    bench = _load_bench()
+    bench = env_throughput
     out = tmp_path / "bench.json"
     batch, steps, repeats = 8, 5, 2
     # Three functions (reset, env rollout, raw rollout), each compiled once, two at a time, at XLA
@@ -111,6 +102,85 @@ def test_brax_peer_sac_runs_on_our_env_toy_cpu(tmp_path):
     assert math.isfinite(result["final_eval_reward"])
 
 
+def test_our_evaluation_of_a_peer_runs_train_py_episodes_with_the_peers_actions():
+    import jax
+    import numpy as np
+
+    from bench import brax_peer
+    from retd3_jax import envs
+    from retd3_jax.agents import off_policy
+
+    make_evaluate, evaluation_key, _, _ = brax_peer._evaluation_api()
+    module = __import__(make_evaluate.__module__, fromlist=["act_deterministic"])
+    env = envs.make("LaikagoWalk", episode_length=5)
+    agent = off_policy.init_agent(jax.random.PRNGKey(0), env.observation_size, env.action_size,
+                                  off_policy.AgentConfig(hidden=(8, 8)))
+    key = evaluation_key(3)
+    ours = jax.jit(make_evaluate(env, 2, 5))(agent.actor_params, key)
+    traced = []
+
+    def peer_policy(params, obs):  # our actor as "the peer's policy", noting that it was asked
+        traced.append(obs.shape)
+        return off_policy.act_deterministic(params, obs)
+
+    peer = brax_peer.policy_evaluation(env, 2, 5, peer_policy)(agent.actor_params, key)
+    assert traced == [(env.observation_size,)]  # the episodes took their actions from it (one obs per episode)
+    for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(peer)):  # the very episodes train.py's evaluation runs
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert module.act_deterministic is off_policy.act_deterministic  # put back after tracing
+    row = brax_peer.walking_summary(peer, 5)
+    assert row["eval_return"] == pytest.approx(float(np.mean(peer.returns))) and row["eval_length"] == 5.0
+    assert row["eval_walking_rate"] == 0.0  # 5 steps walk nowhere
+
+
+def test_brax_ppo_judged_by_our_evaluation_writes_train_py_metrics_toy_cpu(tmp_path):
+    import csv
+
+    from brax.training import acting
+
+    from bench import brax_peer
+
+    evaluator = acting.Evaluator
+    metrics, info = tmp_path / "run" / "metrics.csv", tmp_path / "info.json"
+    result = brax_peer.main(["--algo", "ppo", "--num-envs", "4", "--ppo-minibatches", "2", "--unroll-length", "5",
+                             "--ppo-epochs", "1", "--hidden", "8", "--total-steps", "80", "--walk-eval-every", "40",
+                             "--eval-episodes", "2", "--episode-length", "20", "--seed", "3", "--metrics-csv",
+                             str(metrics), "--info-json", str(info), "--json", str(tmp_path / "brax.json")])
+    assert acting.Evaluator is evaluator  # Brax's own evaluator is back
+    with metrics.open() as f:
+        rows = list(csv.DictReader(f))
+    # reports at 0 and after each 40-step epoch; 2 trajectories x 5 steps x 2 minibatches per training step
+    assert [int(r["env_steps"]) for r in rows] == [0, 40, 80] and {r["seed"] for r in rows} == {"3"}
+    assert [float(r["updates"]) for r in rows] == [0.0, 4.0, 4.0]  # 2 training steps x 2 minibatches x 1 epoch
+    assert rows[0]["steps_per_sec"] == "" and float(rows[-1]["steps_per_sec"]) > 0
+    for r in rows:
+        assert 0.0 <= float(r["eval_walking_rate"]) <= 1.0 and 0 < float(r["eval_length"]) <= 20
+    # what Brax reported as its evaluation reward is our evaluation's return
+    assert [rep[2] for rep in result["reports"]] == pytest.approx([float(r["eval_return"]) for r in rows])
+    assert result["eval_env"] == "ours, 2 episodes" and result["brax"]["num_minibatches"] == 2
+    assert json.loads(info.read_text())["peak_bytes_in_use"] is None  # the CPU keeps no allocator stats
+    with pytest.raises(SystemExit, match="--updates-per-step"):
+        brax_peer.parse_args(["--algo", "ppo", "--updates-per-step", "4"])
+
+
+def test_brax_peer_settings_cite_playground_and_flags_override_them():
+    from bench import brax_peer
+
+    ppo = brax_peer.resolve_settings(brax_peer.parse_args(["--algo", "ppo", "--settings", "playground"]))
+    assert (ppo["num_envs"], ppo["batch_size"], ppo["num_minibatches"], ppo["unroll_length"]) == (8192, 256, 32, 20)
+    assert (ppo["num_updates_per_batch"], ppo["discounting"], ppo["entropy_cost"]) == (4, 0.97, 1e-2)
+    assert ppo["policy_hidden"] == ppo["value_hidden"] == (512, 256, 128) and ppo["normalize_observations"]
+    sac = brax_peer.resolve_settings(brax_peer.parse_args(["--algo", "sac", "--settings", "playground", "--num-envs", "64"]))
+    assert (sac["num_envs"], sac["batch_size"], sac["grad_updates_per_step"], sac["learning_rate"]) == (64, 512, 8, 1e-3)
+    matched = brax_peer.resolve_settings(brax_peer.parse_args(["--algo", "ppo", "--num-envs", "64", "--hidden", "32"]))
+    assert matched["batch_size"] == 8 and matched["policy_hidden"] == (32,)  # num_envs / minibatches, as ours
+    assert brax_peer.updates_at(sac, "sac", 64 * 200) == (200 - 8192 // 64) * 8  # none during the replay prefill
+    assert brax_peer.updates_at(ppo, "ppo", 2 * 256 * 20 * 32) == 2 * 4 * 32
+    # reports no closer than Brax's epochs: PPO 10 training steps of 163,840 env steps, SAC one batched env step
+    assert brax_peer.evaluations_every(ppo, "ppo", 20_000_000, 250_000) == (14, 1_638_400)
+    assert brax_peer.evaluations_every(sac, "sac", 1_008_192, 100_000) == (11, 100_032)  # 8192 prefill steps first
+
+
 def test_brax_peer_reads_the_training_epoch_from_the_largest_dumped_module_that_steps_the_env(tmp_path):
     from bench import brax_peer
     from bench.brax_peer import training_op_names
@@ -156,32 +226,26 @@ def test_brax_peer_keeps_the_reports_of_a_run_cut_off(tmp_path, monkeypatch):
 
 
 def test_train_throughput_toy_cpu(tmp_path):
-    import subprocess
-    import sys
+    from bench import train_throughput
 
     out = tmp_path / "train.json"
-    root = BENCH.parent.parent
-    subprocess.run([sys.executable, str(root / "bench" / "train_throughput.py"), "--algo", "td3", "--num-envs", "8",
-                    "--total-steps", "512", "--eval-every", "256", "--eval-episodes", "1", "--buffer-size", "2048",
-                    "--episode-length", "50", "--hidden", "16", "16", "--batch-size", "24", "--updates-per-step", "6",
-                    "--json", str(out)], check=True, cwd=root)
-    (r,) = json.loads(out.read_text())
+    train_args = ("--buffer-size 2048 --env-config '{\"episode_length\": 50}' --hidden 16 16 --batch-size 24 "
+                  "--updates-per-step 6 --learning-starts 64")
+    (r,) = train_throughput.main(["--algo", "td3", "--num-envs", "8", "--total-steps", "512", "--eval-every", "256",
+                                  "--eval-episodes", "1", "--train-args", train_args, "--json", str(out)])
+    assert json.loads(out.read_text()) == [json.loads(json.dumps(r))]
     assert r["algo"] == "td3" and r["num_envs"] == 8 and r["total_steps"] >= 512
-    assert (r["batch_size"], r["updates_per_step"]) == (24, 6)  # the flags reach the run, not the preset's
-    for key in ("env_steps_per_s", "s_per_1M_steps", "wall_clock_s", "compile_s"):
+    assert (r["batch_size"], r["updates_per_step"]) == (24, 6)  # --train-args reach the run, not the preset's
+    for key in ("env_steps_per_s", "s_per_1M_steps", "wall_clock_s", "compile_s", "startup_s"):
         assert _positive(r[key]), key
-    assert math.isfinite(r["final_eval_return"]) and len(r["eval_curve"]) >= 2
-
-
-def test_cpu_mjx_batch_probe_toy():
-    from bench import cpu_mjx_batch_probe
-
-    (seconds,) = cpu_mjx_batch_probe.main(["--num-envs", "8", "--timeout", "300"]).values()
-    assert _positive(seconds)
+    assert math.isclose(r["s_per_1M_steps"], 1e6 / r["env_steps_per_s"])
+    assert math.isfinite(r["final_eval_return"]) and len(r["eval_curve"]) == 2
+    assert r["device"] == "cpu" and r["peak_device_memory_gb"] is None  # the CPU keeps no allocator stats
+    assert r["walking_at_env_steps"] is None  # 512 toy steps do not walk
 
 
 def test_env_throughput_tables_print_errors_in_place_and_skip_empty_sections(capsys):
-    bench = _load_bench()
+    bench = env_throughput
     bench._print_table(["envs", "rate"], [], lambda e: [e["n"], e["rate"]])
     assert capsys.readouterr().out == ""
     bench._print_table(["envs", "rate"], [{"n": 8, "rate": 1.5}, {"error": "out of memory"}], lambda e: [e["n"], e["rate"]])
@@ -197,6 +261,8 @@ def test_brax_peer_ppo_batch_matches_ours_and_refuses_what_brax_would_assert_on(
         ppo_batch_size(4096, 8, 256)  # 256 x 8 = 2048: the batch that made Brax assert on the H100
     with pytest.raises(SystemExit, match="--ppo-minibatches"):
         ppo_batch_size(4, 8)
+    with pytest.raises(SystemExit, match="--batch-size"):
+        ppo_batch_size(4096, 8, 100)
 
 
 def test_compile_time_toy_cpu(tmp_path):
@@ -212,10 +278,15 @@ def test_compile_time_toy_cpu(tmp_path):
     assert math.isclose(r["lower_total_s"] + r["compile_total_s"], sum(r[k] for k in parts))
     runs = [f"{f}_{n}_run_s" for f in ("init", "train_chunk", "evaluate") for n in ("first", "second")]
     assert all(_positive(r[k]) for k in runs)
+    assert "startup" not in r  # only with --startup
 
     lowered = compile_time.main(["--num-envs", "4", "--seeds", "0", "--eval-episodes", "1", "--buffer-size", "1024",
-                                 "--steps-per-chunk", "4", "--lower-only", "--program-sizes"])
+                                 "--steps-per-chunk", "4", "--lower-only", "--program-sizes", "--startup"])
     assert lowered["lower_only"] and lowered["seeds"] == 1
+    # the time before the run, timed in a fresh interpreter: its parts add up to its total
+    startup = lowered["startup"]
+    assert startup["platform"] == "cpu" and all(_positive(startup[k]) for k in ("import_jax_s", "import_rest_s"))
+    assert startup["total_s"] == pytest.approx(startup["import_jax_s"] + startup["backend_s"] + startup["import_rest_s"])
     # the chunk holds the env step, which holds MJX's substeps
     sizes = [lowered[f"{k}_stablehlo_lines"] for k in ("train_chunk", "env_step", "mjx_substeps")]
     assert sizes[0] > sizes[1] > sizes[2] > 1000, sizes
@@ -228,25 +299,14 @@ def test_update_cost_times_ours_and_brax_sac_on_the_same_batches_toy_cpu(tmp_pat
 
     out = tmp_path / "update_cost.json"
     result = update_cost.main(["--batch-size", "16", "--updates", "2", "--repeats", "2", "--hidden", "8", "8",
-                               "--learners", "retd3", "retd3_per_update_cond", "retd3_draw_in_loop", "retd3_unrolled_critics",
-                               "sac", "brax_sac", "--json", str(out)])
-    assert json.loads(out.read_text())["results"].keys() == {"retd3", "retd3_per_update_cond", "retd3_draw_in_loop",
-                                                             "retd3_unrolled_critics", "sac", "brax_sac"}
+                               "--learners", "retd3", "sac", "brax_sac", "--json", str(out)])
+    assert json.loads(out.read_text())["results"].keys() == {"retd3", "sac", "brax_sac"}
     for r in result["results"].values():
         assert r["finite"] and len(r["times_s"]) == 2 and _positive(r["ms_per_update"])
+        assert math.isclose(r["ms_per_update"], 1e3 * r["median_s"] / 2)
+        # the updates' scan is a loop of the compiled module, with kernels in its body
+        assert r["loop_kernels"] and max(c["kernels"] for c in r["loop_kernels"]) > 0
     assert result["results"]["brax_sac"]["time_ratio_to_brax_sac"] == 1.0
-
-    def update_body(name):  # the loop body with the most kernels: the critic update's
-        return max(result["results"][name]["loop_kernels"], key=lambda c: c["kernels"])
-
-    # Drawn in the loop, the keys, the pair and the noise are integer kernels in every critic update;
-    # drawn ahead, most of them leave the update's body.
-    in_loop, ahead = update_body("retd3_draw_in_loop"), update_body("retd3")
-    assert 0 < in_loop["integer_kernels"] < in_loop["kernels"], in_loop
-    assert ahead["kernels"] < in_loop["kernels"] and ahead["integer_kernels"] < in_loop["integer_kernels"] / 2, ahead
-    # Unrolled, a group's critic updates are no loop of their own: one loop body fewer.
-    loop_bodies = {name: len(r["loop_kernels"]) for name, r in result["results"].items()}
-    assert loop_bodies["retd3_unrolled_critics"] == loop_bodies["retd3"] - 1, loop_bodies
     with pytest.raises(SystemExit):
         update_cost.main(["--updates", "0"])
 
@@ -347,39 +407,47 @@ def test_profile_host_calls_leave_out_device_kernels_and_python_frames():
                             {"name": "cuLaunchKernel", "total_ms": 0.006, "count": 2}]
 
 
-def test_launch_overhead_times_both_orders_in_fresh_processes(tmp_path):
-    from bench import launch_overhead
-
-    out = tmp_path / "launch.json"
-    result = launch_overhead.main(["--repeats", "1", "--json", str(out)])
-    assert json.loads(out.read_text()) == result
-    seq, ovl = result["sequential"]["median_s"], result["overlapped"]["median_s"]
-    assert all(_positive(seq[k]) for k in ("import_jax", "import_rest", "total")) and seq["backend"] >= 0
-    # each total is its parts, timed in one child
-    assert seq["total"] == pytest.approx(seq["import_jax"] + seq["backend"] + seq["import_rest"], abs=0.05)
-    assert ovl["total"] == pytest.approx(ovl["import_jax"] + ovl["import_rest"] + ovl["backend_wait"], abs=0.05)
-    assert result["sequential"]["runs"][0]["platform"] == "cpu"
-    with pytest.raises(SystemExit):
-        launch_overhead.main(["--repeats", "0"])
-
-
-def test_gpu_session_script_runs_picked_stages_and_packs_their_results(tmp_path):
+def test_run_gpu_runs_the_stages_picked_records_them_and_skips_those_done_on_a_rerun(tmp_path):
+    import os
     import subprocess
-    import sys
-    import tarfile
 
-    root = BENCH.parent.parent
-    env = {"PATH": "/usr/bin:/bin", "HOME": str(tmp_path), "JAX_PLATFORMS": "cpu", "SKIP_INSTALL": "1",
-           "PYTHON": sys.executable, "PYTHONPATH": str(root), "OUT": str(tmp_path / "out")}
-    proc = subprocess.run(["bash", "bench/gpu_session.sh"], cwd=root, capture_output=True, text=True, check=False,
-                          env=dict(env, ONLY="warm no_such_stage"), timeout=300)
+    from bench.common import ROOT
+
+    # a stand-in interpreter: records each benchmark's arguments, writes its result file, fails where asked
+    fake = tmp_path / "python"
+    fake.write_text('#!/bin/sh\necho "$@" >> "$CALLS"\n'
+                    'case " $* " in *" $FAIL "*) exit 3;; esac\n'
+                    'while [ $# -gt 0 ]; do case $1 in --json|--out) echo "{}" > "$2";; esac; shift; done\n')
+    fake.chmod(0o755)
+    out, calls = tmp_path / "results", tmp_path / "calls.txt"
+    env = dict(os.environ, PYTHON=str(fake), CALLS=str(calls), NUM_ENVS="64", FAIL="bench.brax_peer")
+
+    def run(*stages):
+        return subprocess.run(["bash", "bench/run_gpu.sh", str(out), *stages], capture_output=True, text=True,
+                              env=env, timeout=60, cwd=ROOT)
+
+    proc = run("compile_time", "train_td3", "brax_sac")
     assert proc.returncode == 0, proc.stderr
-    summary = (tmp_path / "out" / "summary.txt").read_text()
-    assert "warm: rc 0, process" in summary and "no_such_stage" not in summary
-    with tarfile.open(tmp_path / "out" / "r.tgz") as tar:
-        names = {Path(n).name for n in tar.getnames()}
-    assert "warm.log" in names and "cold_fast.log" not in names
-    # past MAXS a picked stage is skipped, and says so
-    proc = subprocess.run(["bash", "bench/gpu_session.sh"], cwd=root, capture_output=True, text=True, check=False,
-                          env=dict(env, ONLY="warm", MAXS="-1", OUT=str(tmp_path / "late")), timeout=300)
-    assert proc.returncode == 0 and "warm: skipped" in (tmp_path / "late" / "summary.txt").read_text()
+    lines = calls.read_text().splitlines()
+    assert lines == [f"-m bench.compile_time --num-envs 64 --startup --json {out}/compile_time.json",
+                     f"-m bench.train_throughput --algo td3 --num-envs 64 --total-steps 2000000 --eval-every 1000000 "
+                     f"--json {out}/train_td3.json",
+                     f"-m bench.brax_peer --algo sac --settings matched --num-envs 64 --batch-size 4096 "
+                     f"--updates-per-step 16 --total-steps 5e6 --num-evals 10 --json {out}/brax_sac.json"]
+    assert (out / "compile_time.json").is_file() and (out / "compile_time.log").is_file()
+    ledger = (out / "stages.txt").read_text()
+    assert "compile_time: rc 0, " in ledger and "brax_sac: rc 3, " in ledger
+    # again: the stages that ended well are skipped, the failed one runs again
+    proc = run("compile_time", "train_td3", "brax_sac")
+    assert calls.read_text().splitlines()[3:] == [lines[2]]
+    assert "compile_time: done already" in proc.stdout
+    proc = run("no_such_stage")
+    assert proc.returncode == 2 and "unknown stage no_such_stage" in proc.stderr
+    assert len(calls.read_text().splitlines()) == 4
+    # without stages: all of them, in order, but for those done
+    env["FAIL"] = "nothing"
+    run()
+    called = calls.read_text().splitlines()[4:]
+    assert [line.split()[1] for line in called] == ["bench.env_throughput", *["bench.train_throughput"] * 3,
+                                                    "bench.brax_peer", "bench.brax_peer", "bench.time_to_walk"]
+    assert "--algo retd3 --num-envs 1024 4096 16384 " in called[1]
