@@ -3,6 +3,7 @@
     python -m retd3_jax.experiments compare --out exp/ --algos retd3 td3 sac ppo ddpg --num-envs 4096
     python -m retd3_jax.experiments ablate-n --out exp/ --n-values 2 3 4 5 6 8 10 --num-envs 4096
     python -m retd3_jax.experiments plot --runs exp/retd3_n4 exp/td3 ...    # re-draw from run dirs
+    python -m retd3_jax.experiments stats --runs exp/ --all-pairs    # IQM, intervals, P(improvement) only
     python -m retd3_jax.experiments curves --series RE-TD3=runs/a TD3=runs/b --out curves.png   # runs in progress too
 
 `compare` trains one run directory per algorithm under --out (`retd3_n<N>` for RE-TD3, the
@@ -132,6 +133,21 @@ def add_figure_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--gait-count", type=_integer, default=4, help="filmstrips per run without --gait-steps (default 4)")
     g.add_argument("--gait-frames", type=_integer, default=8, help="frames per filmstrip (default 8)")
     g.add_argument("--gait-seconds", type=float, default=1.0, help="simulated seconds a filmstrip spans (default 1)")
+    add_stats_flags(p)
+
+
+def add_stats_flags(p: argparse.ArgumentParser) -> None:
+    from retd3_jax.stats import Bootstrap
+
+    g = p.add_argument_group("statistics (stats.md, stats.json: IQM, bootstrap intervals, P(improvement))")
+    g.add_argument("--reference", default=None, metavar="LABEL",
+                   help="the learner P(improvement) compares every other with (default RE-TD3 at N = 4, "
+                        "else the first RE-TD3 run, else the first run), as labelled in the tables")
+    g.add_argument("--all-pairs", action="store_true", help="also a verdict for every pair of learners")
+    g.add_argument("--bootstrap-reps", type=_integer, default=Bootstrap.reps,
+                   help=f"bootstrap replications per interval (default {Bootstrap.reps})")
+    g.add_argument("--bootstrap-seed", type=_integer, default=Bootstrap.seed,
+                   help=f"seed of every bootstrap, for reproducible tables (default {Bootstrap.seed})")
 
 
 def parser() -> argparse.ArgumentParser:
@@ -164,6 +180,16 @@ def parser() -> argparse.ArgumentParser:
                     help="compare: label by algorithm; ablate-n: by N; auto (default): ablate-n when all runs "
                          "are one algorithm with different N")
     add_figure_flags(pl)
+
+    st = sub.add_parser("stats", help="only the statistics tables and figures, from config.json, summary.json "
+                                      "and metrics.csv of each run (no final_eval.npz needed)")
+    st.add_argument("--runs", nargs="+", type=Path, required=True,
+                    help="run directories, or folders of them (every finished run inside)")
+    st.add_argument("--out", type=Path, default=None,
+                    help="output folder (default <common parent of the runs>/figures/<mode>)")
+    st.add_argument("--mode", choices=["auto", "compare", "ablate-n"], default="auto",
+                    help="labels: as for plot")
+    add_stats_flags(st)
 
     cu = sub.add_parser("curves", help="evaluation curves of runs, finished or still training, or of metrics CSVs")
     cu.add_argument("--series", nargs="+", required=True, metavar="[LABEL=]PATH[,PATH...]",
@@ -342,17 +368,42 @@ def default_figure_dir(run_dirs: Sequence[Path], mode: str) -> Path:
     return base / "figures" / mode
 
 
+def bootstrap_of(args: argparse.Namespace):
+    from retd3_jax.stats import Bootstrap
+
+    try:
+        return Bootstrap(reps=args.bootstrap_reps, seed=args.bootstrap_seed)
+    except ValueError as e:
+        raise ExperimentError(f"--bootstrap-reps: {e}") from None
+
+
 def draw(run_dirs: Sequence[Path], out: Path, mode: str, args: argparse.Namespace) -> dict[str, Any]:
     from retd3_jax import figures
 
     result = figures.make_all(run_dirs, out, mode=mode, render=args.render, gait_steps=args.gait_steps,
                               gait_count=args.gait_count, gait_frames=args.gait_frames,
-                              gait_seconds=args.gait_seconds, video=args.video)
+                              gait_seconds=args.gait_seconds, video=args.video, bootstrap=bootstrap_of(args),
+                              reference=args.reference, all_pairs=args.all_pairs)
     print(f"figures ({result['mode']}, {len(result['runs'])} runs) in {out}:")
     for f in result["files"]:
         print(f"  {f}")
     print((out / "table.md").read_text())
+    print((out / "stats.md").read_text())
     return result
+
+
+def finished_runs(paths: Sequence[Path]) -> list[Path]:
+    """The finished runs (with summary.json) among `paths` (run directories or folders of them);
+    the others are named as left out."""
+    from retd3_jax import figures
+
+    run_dirs = figures.discover(paths)
+    finished = [d for d in run_dirs if (d / "summary.json").is_file()]
+    for d in sorted(set(run_dirs) - set(finished)):
+        print(f"not finished, left out: {d}")
+    if not finished:
+        raise ExperimentError(f"no finished runs (with summary.json) in {' '.join(map(str, paths))}")
+    return finished
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -363,19 +414,20 @@ def main(argv: list[str] | None = None) -> int:
         if args.command == "curves":
             draw_curves(args)
             return 0
-        if args.command == "plot":
+        if args.command in ("plot", "stats"):
             from retd3_jax import figures
 
-            run_dirs = figures.discover(args.runs)
-            finished = [d for d in run_dirs if (d / "summary.json").is_file()]
-            for d in sorted(set(run_dirs) - set(finished)):
-                print(f"not finished, left out: {d}")
-            if not finished:
-                raise ExperimentError(f"no finished runs (with summary.json) in {' '.join(map(str, args.runs))}")
+            finished = finished_runs(args.runs)
             mode = args.mode
             if mode == "auto":
-                mode = figures.detect_mode([figures.load_run(d) for d in finished])
-            draw(finished, args.out or default_figure_dir(finished, mode), mode, args)
+                mode = figures.detect_mode([figures.load_run(d, with_final_eval=False) for d in finished])
+            out = args.out or default_figure_dir(finished, mode)
+            if args.command == "plot":
+                draw(finished, out, mode, args)
+            else:
+                result = figures.make_stats(finished, out, mode, bootstrap_of(args), args.reference, args.all_pairs)
+                print(f"statistics ({result['mode']}, {len(result['runs'])} runs) in {out}:")
+                print((out / "stats.md").read_text())
             return 0
 
         planned = plan(args)

@@ -109,14 +109,18 @@ def discover(paths: Iterable[str | Path]) -> list[Path]:
     return list(dict.fromkeys(found))
 
 
-def load_run(path: str | Path) -> Run:
-    """A finished run (one with summary.json); FileNotFoundError naming what is missing."""
+def load_run(path: str | Path, with_final_eval: bool = True) -> Run:
+    """A finished run (one with summary.json); FileNotFoundError naming what is missing.
+    `with_final_eval=False` does without final_eval.npz: the statistics tables need only the others."""
     path = Path(path)
-    missing = [f for f in ("config.json", "summary.json", "metrics.csv", "final_eval.npz") if not (path / f).is_file()]
+    needed = ("config.json", "summary.json", "metrics.csv") + (("final_eval.npz",) if with_final_eval else ())
+    missing = [f for f in needed if not (path / f).is_file()]
     if missing:
         raise FileNotFoundError(f"{path}: not a finished run (missing {', '.join(missing)})")
-    with np.load(path / "final_eval.npz") as f:
-        final_eval = {k: f[k] for k in f.files}
+    final_eval = {}
+    if with_final_eval:
+        with np.load(path / "final_eval.npz") as f:
+            final_eval = {k: f[k] for k in f.files}
     return Run(path, json.loads((path / "config.json").read_text()), json.loads((path / "summary.json").read_text()),
                read_metrics(path / "metrics.csv"), final_eval)
 
@@ -418,6 +422,248 @@ def bar_figures(rows: Sequence[dict[str, Any]], out: Path, data: dict[str, Any],
 
 
 # ------------------------------------------------------------------------------------------------
+# Statistics over seeds: IQM, bootstrap intervals, P(improvement), profiles (retd3_jax.stats)
+# ------------------------------------------------------------------------------------------------
+
+WALKING_RATE = "eval_walking_rate"  # per seed and evaluation: the fraction of its episodes that walk
+# A seed walks once at least this fraction of its evaluation episodes meets the walking standard;
+# its env steps to walk are those of the first evaluation at which it does.
+WALKING_RATE_TO_WALK = 0.9
+PROFILE_TAUS = 51  # thresholds per performance profile
+
+
+@dataclasses.dataclass(frozen=True)
+class SeedMetric:
+    """A per-seed score of the statistics tables."""
+
+    key: str
+    title: str
+    higher_is_better: bool
+    fmt: str
+
+
+SEED_METRICS = (
+    SeedMetric("final_return", "final evaluation return", True, ".0f"),
+    SeedMetric("walking_rate", "walking rate", True, ".2f"),
+    SeedMetric("steps_to_walk", "env steps to walk", False, ",.0f"),
+)
+
+
+def seed_scores(run: Run) -> dict[str, np.ndarray]:
+    """Per-seed scores of a finished run, in the order of `run.seeds`: final_return (the final
+    evaluation, summary.json), walking_rate (the final evaluation's eval_walking_rate) and
+    steps_to_walk (env steps of the seed's first evaluation with eval_walking_rate >=
+    WALKING_RATE_TO_WALK; stats.NEVER if none had). The last two only for runs that record
+    eval_walking_rate."""
+    from retd3_jax import stats
+
+    per_seed = run.summary["per_seed"]
+    out = {"final_return": np.array([p["eval_return"] for p in per_seed], float)}
+    evals = [r for r in run.rows if np.isfinite(r.get(WALKING_RATE, math.nan))]
+    final_steps = float(run.summary["env_steps"])
+    rates, steps_to_walk = [], []
+    for seed, p in zip(run.seeds, per_seed):
+        mine = {r["env_steps"]: r[WALKING_RATE] for r in evals if r["seed"] == seed}
+        if WALKING_RATE in p:  # the final evaluation, whether or not metrics.csv logged it
+            mine[final_steps] = float(p[WALKING_RATE])
+        if not mine:
+            return out
+        rates.append(mine.get(final_steps, math.nan))
+        steps_to_walk.append(stats.first_reaching(list(mine), list(mine.values()), WALKING_RATE_TO_WALK))
+    if not np.isnan(rates).any():
+        out["walking_rate"] = np.array(rates)
+    out["steps_to_walk"] = np.array(steps_to_walk)
+    return out
+
+
+def default_reference(runs: Sequence[Run]) -> str:
+    """The learner the others are compared with: RE-TD3 at the paper's N = 4 if there, else the
+    first RE-TD3 run, else the first run."""
+    retd3 = [r for r in runs if r.algo == "retd3"]
+    return ([r for r in retd3 if r.n_critics == PAPER_BEST_N] or retd3 or list(runs))[0].label
+
+
+def stats_report(runs: Sequence[Run], bootstrap=None, reference: str | None = None,
+                 all_pairs: bool = False) -> dict[str, Any]:
+    """Each learner's IQM with its bootstrap interval for every SEED_METRICS score it has, and
+    verdicts of P(learner > reference) (with `all_pairs`, of every pair of learners too)."""
+    from retd3_jax import stats
+
+    bootstrap = bootstrap or stats.Bootstrap()
+    labels = [r.label for r in runs]
+    reference = reference or default_reference(runs)
+    if reference not in labels:
+        raise ValueError(f"--reference {reference!r}: not one of the runs' labels {labels}")
+    scores = {r.label: seed_scores(r) for r in runs}
+    learners = {}
+    for r in runs:
+        budget = int(r.summary["env_steps"])
+        entry = {"run": r.name, "seeds": r.seeds, "env_steps": budget, "per_seed": {}, "iqm": {}}
+        for m in SEED_METRICS:
+            if m.key in scores[r.label]:
+                x = scores[r.label][m.key]
+                entry["per_seed"][m.key] = x.tolist()
+                entry["iqm"][m.key] = stats.iqm_interval(x, bootstrap, f"{r.label}: {m.key}",
+                                                         censor_at=budget if m.key == "steps_to_walk" else None)
+        if "steps_to_walk" in scores[r.label]:
+            entry["walked"] = int(np.isfinite(scores[r.label]["steps_to_walk"]).sum())
+        learners[r.label] = entry
+    improvement: dict[str, dict[str, Any]] = {}
+    pairs: dict[str, list[Any]] = {}
+    for m in SEED_METRICS:
+        have = {label: s[m.key] for label, s in scores.items() if m.key in s}
+        if reference in have:
+            improvement[m.key] = {label: stats.verdict(label, x, reference, have[reference], bootstrap, m.higher_is_better)
+                                  for label, x in have.items() if label != reference}
+        if all_pairs:
+            names = list(have)
+            pairs[m.key] = [stats.verdict(a, have[a], b, have[b], bootstrap, m.higher_is_better)
+                            for i, a in enumerate(names) for b in names[i + 1:]]
+    return {"bootstrap": bootstrap.as_dict(), "reference": reference, "walking_rate_to_walk": WALKING_RATE_TO_WALK,
+            "metrics": [dataclasses.asdict(m) for m in SEED_METRICS], "learners": learners,
+            "improvement": improvement, "pairs": pairs}
+
+
+def _verdict_json(v) -> dict[str, Any]:
+    return {"a": v.a, "b": v.b, "p": v.estimate.as_dict(), "better": v.better, "text": v.text}
+
+
+def stats_json(report: dict[str, Any]) -> dict[str, Any]:
+    """`stats_report` as plain JSON: estimates as {point, low, high[, censored]}, NEVER as null."""
+    learners = {label: dict(e, iqm={k: est.as_dict() for k, est in e["iqm"].items()})
+                for label, e in report["learners"].items()}
+    return _json_safe(dict(
+        report, learners=learners,
+        improvement={k: {label: _verdict_json(v) for label, v in per.items()} for k, per in report["improvement"].items()},
+        pairs={k: [_verdict_json(v) for v in per] for k, per in report["pairs"].items()}))
+
+
+def _iqm_cell(entry: dict[str, Any], m: SeedMetric) -> str:
+    est = entry["iqm"].get(m.key)
+    if est is None:
+        return "n/a"
+    # Censored seeds are the largest values: the IQM trims floor(n / 4) of them from the top.
+    bound = "≥ " if est.censored > len(entry["seeds"]) // 4 else ""
+    text = bound + est.text(m.fmt)
+    return text + (f" ({entry['walked']}/{len(entry['seeds'])})" if m.key == "steps_to_walk" else "")
+
+
+def _improvement_cell(report: dict[str, Any], m: SeedMetric, label: str) -> str:
+    v = report["improvement"].get(m.key, {}).get(label)
+    if v is None:
+        return "n/a"
+    return f"{v.estimate.text('.2f')} {'**' + v.better + '**' if v.better else 'not separated'}"
+
+
+def stats_markdown(report: dict[str, Any]) -> str:
+    b, ref = report["bootstrap"], report["reference"]
+    level = f"{100 * b['confidence']:g} %"
+    lines = [
+        f"| learner | seeds | env steps | {' | '.join(m.title + ' IQM [' + level + ' CI]' for m in SEED_METRICS)} |",
+        "| --- | --- | --- |" + " --- |" * len(SEED_METRICS),
+    ]
+    for label, e in report["learners"].items():
+        lines.append(f"| {label} | {len(e['seeds'])} | {e['env_steps']:,} | "
+                     + " | ".join(_iqm_cell(e, m) for m in SEED_METRICS) + " |")
+    lines += ["", f"P(learner > {ref}), the probability that a random seed of the learner does better than a "
+                  f"random seed of {ref}, with its {level} interval, and which of the two the interval "
+                  "separates (\"not separated\": it contains 0.5):", "",
+              f"| learner | {' | '.join(m.title for m in SEED_METRICS)} |", "| --- |" + " --- |" * len(SEED_METRICS)]
+    for label in report["learners"]:
+        if label != ref:
+            lines.append(f"| {label} | " + " | ".join(_improvement_cell(report, m, label) for m in SEED_METRICS) + " |")
+    verdicts = [(m, v) for m in SEED_METRICS for v in report["improvement"].get(m.key, {}).values()]
+    # Pairs with the reference are listed already (stats.json keeps every pair).
+    verdicts += [(m, v) for m in SEED_METRICS for v in report["pairs"].get(m.key, []) if ref not in (v.a, v.b)]
+    if verdicts:
+        lines += ["", "Verdicts (\">\" reads \"does better than\"; for env steps to walk, fewer):", ""]
+        lines += [f"- {m.title}: {v.text}" for m, v in verdicts]
+    lines += [
+        "",
+        f"IQM: the mean of the middle 50 % of the seeds' scores (below 4 seeds, the mean). Intervals: "
+        f"{level} stratified bootstrap percentile intervals over seeds (rliable; {b['reps']:,} replications, "
+        f"bootstrap seed {b['seed']}). Final evaluation return: summary.json. Walking rate: the final "
+        f"evaluation's {WALKING_RATE}, the fraction of the seed's evaluation episodes that meet the walking "
+        f"standard. Env steps to walk: the first evaluation (metrics.csv) with {WALKING_RATE} >= "
+        f"{WALKING_RATE_TO_WALK:g}; in brackets the seeds that got there. A seed that never did counts as "
+        "its run's env steps in the IQM (so an IQM marked ≥ is a lower bound) and as worse than any time "
+        "in P(learner > reference). n/a: the run records no walking rate.",
+    ]
+    return "\n".join(lines) + "\n"
+
+
+def stats_figures(report: dict[str, Any], out: Path) -> tuple[list[Path], dict[str, Any]]:
+    """iqm_intervals.png (rliable's interval plot: each learner's IQM and interval per score) and
+    performance_profiles.png (the fraction of seeds above each threshold, with bootstrap bands, of
+    the final return and the walking rate); (paths, the profiles' numbers)."""
+    from retd3_jax import stats
+
+    plt = pyplot()  # before rliable's plot_utils imports pyplot: the Agg backend
+    from rliable import plot_utils
+
+    learners = report["learners"]
+    shown = [m for m in SEED_METRICS if all(m.key in e["iqm"] for e in learners.values())]
+    points = {label: np.array([e["iqm"][m.key].point for m in shown]) for label, e in learners.items()}
+    intervals = {label: np.array([[e["iqm"][m.key].low for m in shown], [e["iqm"][m.key].high for m in shown]])
+                 for label, e in learners.items()}
+    fig, _ = plot_utils.plot_interval_estimates(points, intervals, [m.title for m in shown], algorithms=list(learners),
+                                                xlabel="", subfigure_width=4.0, row_height=0.5)
+    fig.suptitle(f"IQM and {100 * report['bootstrap']['confidence']:g} % bootstrap interval over seeds", y=1.08)
+    paths = [out / "iqm_intervals.png"]
+    fig.savefig(paths[0], dpi=100, bbox_inches="tight")
+    plt.close(fig)
+
+    bootstrap = stats.Bootstrap(**report["bootstrap"])
+    profiled = [m for m in shown if m.key != "steps_to_walk"]
+    fig, axes = plt.subplots(1, len(profiled), figsize=(6 * len(profiled), 4.2), dpi=100, squeeze=False)
+    numbers = {}
+    for ax, m in zip(axes[0], profiled):
+        per_learner = {label: e["per_seed"][m.key] for label, e in learners.items()}
+        values = np.concatenate([np.asarray(v, float) for v in per_learner.values()])
+        lo, hi = (0.0, 1.0) if m.key == "walking_rate" else (float(values.min()), float(values.max()))
+        lo, hi = lo - 0.02 * (hi - lo), hi + 0.02 * (hi - lo)  # the drop at the lowest score shows
+        taus = np.linspace(lo, hi, PROFILE_TAUS)
+        profiles = stats.performance_profiles(per_learner, taus, bootstrap)
+        numbers[m.key] = {"tau": taus.tolist(),
+                          "profiles": {label: {"fraction": p.fraction.tolist(), "low": p.low.tolist(),
+                                               "high": p.high.tolist()} for label, p in profiles.items()}}
+        plot_utils.plot_performance_profiles({k: p.fraction for k, p in profiles.items()}, taus,
+                                             performance_profile_cis={k: (p.low, p.high) for k, p in profiles.items()},
+                                             ax=ax, xlabel=f"{m.title} (τ)", ylabel="fraction of seeds above τ",
+                                             legend=True, labelsize="large", ticklabelsize="medium",
+                                             legendsize="medium")
+    fig.suptitle("performance profiles (bands: bootstrap intervals over seeds)")
+    fig.tight_layout()
+    paths.append(out / "performance_profiles.png")
+    fig.savefig(paths[-1])
+    plt.close(fig)
+    return paths, numbers
+
+
+def write_stats(runs: Sequence[Run], out: Path, bootstrap=None, reference: str | None = None,
+                all_pairs: bool = False) -> list[Path]:
+    """stats.md and stats.json (`stats_report` of `runs`, labelled already; the JSON also holds the
+    performance profiles' numbers) and the two statistics figures, into `out`."""
+    report = stats_report(runs, bootstrap, reference, all_pairs)
+    paths, profiles = stats_figures(report, out)
+    (out / "stats.md").write_text(stats_markdown(report))
+    (out / "stats.json").write_text(json.dumps(dict(stats_json(report), performance_profiles=_json_safe(profiles)),
+                                               indent=1) + "\n")
+    return paths + [out / "stats.md", out / "stats.json"]
+
+
+def make_stats(run_dirs: Sequence[str | Path], out: str | Path, mode: str = "auto", bootstrap=None,
+               reference: str | None = None, all_pairs: bool = False) -> dict[str, Any]:
+    """The statistics tables and figures alone (`write_stats`), from config.json, summary.json and
+    metrics.csv of each run (no final_eval.npz needed); returns {"mode", "runs", "files"}."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs, mode = _labelled_runs(run_dirs, mode, with_final_eval=False)
+    files = write_stats(runs, out, bootstrap, reference, all_pairs)
+    return {"mode": mode, "runs": [str(r.path) for r in runs], "files": [str(f) for f in files]}
+
+
+# ------------------------------------------------------------------------------------------------
 # Gait snapshots (Figure 6)
 # ------------------------------------------------------------------------------------------------
 
@@ -607,14 +853,9 @@ def _json_safe(x: Any) -> Any:
     return x
 
 
-def make_all(run_dirs: Sequence[str | Path], out: str | Path, mode: str = "auto", render: bool = True,
-             gait_steps: Sequence[int] | None = None, gait_count: int = 4, gait_frames: int = 8,
-             gait_seconds: float = 1.0, video: bool = True) -> dict[str, Any]:
-    """Every figure and table of `run_dirs` (finished runs) into `out`; returns
-    {"mode", "runs", "files", "skipped_render"}."""
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
-    runs = [load_run(p) for p in run_dirs]
+def _labelled_runs(run_dirs: Sequence[str | Path], mode: str, with_final_eval: bool = True) -> tuple[list[Run], str]:
+    """The runs, loaded, ordered (by N for ablate-n) and labelled, and the mode ("auto" resolved)."""
+    runs = [load_run(p, with_final_eval) for p in run_dirs]
     if not runs:
         raise ValueError("no runs to plot")
     if mode == "auto":
@@ -624,6 +865,19 @@ def make_all(run_dirs: Sequence[str | Path], out: str | Path, mode: str = "auto"
     if mode == "ablate-n":
         runs.sort(key=lambda r: r.n_critics)
     assign_labels(runs, mode)
+    return runs, mode
+
+
+def make_all(run_dirs: Sequence[str | Path], out: str | Path, mode: str = "auto", render: bool = True,
+             gait_steps: Sequence[int] | None = None, gait_count: int = 4, gait_frames: int = 8,
+             gait_seconds: float = 1.0, video: bool = True, bootstrap=None, reference: str | None = None,
+             all_pairs: bool = False) -> dict[str, Any]:
+    """Every figure and table of `run_dirs` (finished runs) into `out`, the statistics
+    (`write_stats`; `bootstrap` a `retd3_jax.stats.Bootstrap`) included; returns
+    {"mode", "runs", "files", "skipped_render"}."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs, mode = _labelled_runs(run_dirs, mode)
 
     data: dict[str, Any] = {"mode": mode, "runs": {r.label: str(r.path) for r in runs}}
     files = reward_figures(runs, out, data) + trace_figures(runs, out, data)
@@ -633,6 +887,7 @@ def make_all(run_dirs: Sequence[str | Path], out: str | Path, mode: str = "auto"
     (out / "table.json").write_text(json.dumps(_json_safe({"mode": mode, "converge_tolerance": CONVERGE_TOLERANCE,
                                                            "rows": rows}), indent=2) + "\n")
     files += [out / "table.md", out / "table.json"]
+    files += write_stats(runs, out, bootstrap, reference, all_pairs)
     skipped = None
     if render:
         from retd3_jax.render import gl_unavailable
