@@ -14,7 +14,7 @@ state s_t, with a_t = pi(s_t), each estimator Q is compared with G_t = sum_k gam
     target     the algorithm's own target-style reduction of the critics: for RE-TD3 the min of a
                uniformly random pair of distinct critics, taken in expectation (the mean over all
                N (N - 1) / 2 pairs of their min, exact rather than sampled); for TD3 the min of its
-               two (the same formula at N = 2); for DDPG its one critic
+               two (the same formula at N = 2); for DDPG its one critic (`TARGET_STYLE`)
 
 bias = mean over the measured states of (Q - G), per seed; relative bias = bias / mean |G|. A
 positive bias is overestimation. Over seeds: mean, population std, min, max and each seed's value.
@@ -32,8 +32,9 @@ episode fell. `--tail extend` rolls the same policy on for L = T + H - 1 steps, 
 the T-step episode is measured; the env is time-homogeneous (its generator phase comes from the
 simulated time), but past T the observed base position leaves the range the policy trained on.
 
-Supported: td3, retd3 and ddpg (SAC's critics estimate its stochastic policy's soft value, entropy
-bonus included, not the deterministic policy's return; PPO has no Q critic).
+Supported: the algorithms of `TARGET_STYLE`, td3, retd3 and ddpg among them; not SAC, whose critics
+estimate its stochastic policy's soft value, entropy bonus included, rather than the deterministic
+policy's return, nor PPO, which has no Q critic.
 
 Checkpoints: the run's checkpoints/ (orbax). Training keeps the last two checkpoints, so a curve
 of the bias against env steps needs a run trained to keep every checkpoint.
@@ -54,7 +55,13 @@ import jax.numpy as jnp
 import numpy as np
 
 DEFAULT_TOLERANCE = 1e-2
-SUPPORTED_ALGOS = ("retd3", "td3", "ddpg")
+# How each algorithm reduces its critics in its target: the min of a uniformly random pair of
+# distinct critics, of the fixed pair (0, 1), or its only critic. retd3_pair and retd3_mean name
+# RE-TD3's two changes one at a time: the random-pair target with TD3's actor loss, and TD3's
+# fixed-pair target with the mean-of-N actor loss.
+TARGET_STYLE = {"retd3": "random_pair", "retd3_pair": "random_pair", "td3": "first_pair", "retd3_mean": "first_pair",
+                "ddpg": "first"}
+SUPPORTED_ALGOS = tuple(TARGET_STYLE)
 TAILS = ("truncate", "extend")
 CRITICS = ("online", "target")
 
@@ -138,17 +145,18 @@ def measured(alive: np.ndarray, terminated: np.ndarray, h: int) -> np.ndarray:
 
 
 def target_estimate(q: jax.Array, algo: str) -> jax.Array:
-    """The algorithm's target-style reduction of critic estimates q (leading axis N): RE-TD3 the
-    expected min of a uniformly random pair of distinct critics (the mean of the min over all
-    pairs), TD3 the min of its two, DDPG its only critic."""
-    if algo not in SUPPORTED_ALGOS:
+    """The algorithm's target-style reduction of critic estimates q (leading axis N), `TARGET_STYLE`:
+    a random pair's min in expectation (the mean over all pairs of their min), the min of critics
+    0 and 1, or critic 0."""
+    if algo not in TARGET_STYLE:
         raise ValueError(f"q_bias supports {SUPPORTED_ALGOS}, not {algo!r} (see the module docstring)")
-    if algo == "ddpg":
+    style = TARGET_STYLE[algo]
+    if style == "first":
         return q[0]
     if q.shape[0] < 2:
         raise ValueError(f"{algo} needs at least 2 critics, got {q.shape[0]}")
-    return jnp.mean(jnp.stack([jnp.minimum(q[a], q[b]) for a, b in itertools.combinations(range(q.shape[0]), 2)]),
-                    axis=0)
+    pairs = itertools.combinations(range(q.shape[0]), 2) if style == "random_pair" else [(0, 1)]
+    return jnp.mean(jnp.stack([jnp.minimum(q[a], q[b]) for a, b in pairs]), axis=0)
 
 
 def estimates(q: jax.Array, algo: str) -> dict[str, jax.Array]:
@@ -355,14 +363,14 @@ def markdown(results: Sequence[dict[str, Any]]) -> str:
     bias, and the relative target-style bias."""
     lines = ["| run | env steps | seeds | states | MC return | bias, target-style | bias, ensemble mean "
              "| relative bias, target-style |", "| --- | ---: | ---: | ---: | ---: | ---: | ---: | ---: |"]
-    def pm(d, fmt=".1f"):
-        return f"{format(d['mean'], fmt)} ± {format(d['std'], fmt)}"
+    def pm(d, fmt=".1f", mean_fmt=None):
+        return f"{format(d['mean'], mean_fmt or fmt)} ± {format(d['std'], fmt)}"
 
     for r in results:
         for c in r["checkpoints"]:
             lines.append(f"| {label(r)} | {c['env_steps']:,} | {len(r['seeds'])} | {c['states']:,} | "
                          f"{pm(c['mc_return'])} | {pm(c['bias']['target'])} | {pm(c['bias']['mean'])} | "
-                         f"{pm(c['relative_bias']['target'], '+.1%')} |")
+                         f"{pm(c['relative_bias']['target'], '.1%', '+.1%')} |")
     r0 = results[0]
     lines += ["", f"Bias = Q - G over the measured states of {r0['episodes']} deterministic episodes per seed "
                   f"(gamma {r0['gamma']:g}; states with gamma^(L - t) <= {r0['tolerance']:g}, H = {r0['horizon']}, "

@@ -13,6 +13,7 @@ import math
 import shutil
 from pathlib import Path
 
+import jax
 import numpy as np
 import pytest
 from PIL import Image, ImageSequence
@@ -28,6 +29,7 @@ TOY = [
 ]
 EPISODE = 40
 FRAMES = 4
+BOOTSTRAP = ["--bootstrap-reps", "200"]  # toy tables: fewer bootstrap replications than the default
 
 
 class Spy:
@@ -51,11 +53,11 @@ def exp(tmp_path_factory):
     mp.setattr(runner, "run", spy)
     try:
         rc = experiments.main(["compare", "--algos", "retd3", "td3", "--out", str(out), *TOY,
-                               "--gait-count", "2", "--gait-frames", str(FRAMES)])
+                               "--gait-count", "2", "--gait-frames", str(FRAMES), *BOOTSTRAP])
         compare_calls = list(spy.calls)
         spy.calls.clear()
         rc_ablate = experiments.main(["ablate-n", "--n-values", "2", "4", "--out", str(out), *TOY,
-                                      "--gait-count", "1", "--gait-frames", str(FRAMES), "--no-video"])
+                                      "--gait-count", "1", "--gait-frames", str(FRAMES), "--no-video", *BOOTSTRAP])
         ablate_calls = list(spy.calls)
     finally:
         mp.undo()
@@ -264,6 +266,160 @@ def test_ablation_table_is_over_n(exp):
     assert set(data["reward_vs_steps"]) == {"N=2", "N=4"}
 
 
+# --- statistics over seeds ------------------------------------------------------------------------
+
+
+def test_stats_tables_of_the_experiments(exp):
+    for folder, reference, other in ((exp["compare"], "RE-TD3", "TD3"), (exp["ablate"], "N=4", "N=2")):
+        report = json.loads((folder / "stats.json").read_text())
+        assert report["reference"] == reference and report["bootstrap"] == {"reps": 200, "seed": 0, "confidence": 0.95}
+        for label, entry in report["learners"].items():
+            run_dir = exp["out"] / entry["run"]
+            per_seed = [p["eval_return"] for p in _summary(run_dir)["per_seed"]]
+            assert entry["per_seed"]["final_return"] == pytest.approx(per_seed)
+            iqm = entry["iqm"]["final_return"]
+            assert iqm["point"] == pytest.approx(np.mean(per_seed))  # 2 seeds: nothing to trim
+            assert min(per_seed) <= iqm["low"] <= iqm["point"] <= iqm["high"] <= max(per_seed)
+            # The walking scores exist exactly when the runs record a walking rate.
+            records_rate = "eval_walking_rate" in _csv(run_dir)[0]
+            assert ("walking_rate" in entry["iqm"]) == records_rate == ("steps_to_walk" in entry["iqm"])
+        (verdict,) = report["improvement"]["final_return"].values()
+        assert (verdict["a"], verdict["b"]) == (other, reference)
+        assert verdict["text"].count(f"P({other} > {reference})") + verdict["text"].count(f"P({reference} > {other})") == 1
+        md = (folder / "stats.md").read_text()
+        assert f"| {other} | " in md and f"- final evaluation return: {verdict['text']}" in md
+        _nonblank(folder / "iqm_intervals.png")
+        _nonblank(folder / "performance_profiles.png")
+
+
+def _write_run(run_dir: Path, algo: str, n_critics: int, returns: list[float], rates: dict[int, list[float]] | None,
+               rate_in_summary: bool = True) -> Path:
+    """A finished run's config.json, summary.json and metrics.csv (evaluations at the steps of
+    `rates`, each with every seed's walking rate; None: a run without walking rates)."""
+    run_dir.mkdir(parents=True)
+    seeds = list(range(len(returns)))
+    (run_dir / "config.json").write_text(json.dumps({"algo": algo, "n_critics": n_critics, "seeds": seeds}))
+    steps = sorted(rates) if rates else [1000, 2000, 3000]
+    per_seed = [{"eval_return": r} for r in returns]
+    if rates and rate_in_summary:
+        for p, rate in zip(per_seed, rates[steps[-1]]):
+            p["eval_walking_rate"] = rate
+    (run_dir / "summary.json").write_text(json.dumps({"env_steps": steps[-1], "wall_clock_s": 1.0, "per_seed": per_seed}))
+    with (run_dir / "metrics.csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["env_steps", "seed", "eval_return"] + (["eval_walking_rate"] if rates else []))
+        for step in steps:
+            for seed in seeds:
+                w.writerow([step, seed, returns[seed]] + ([rates[step][seed]] if rates else []))
+    return run_dir
+
+
+def test_stats_command_on_known_runs(tmp_path, capsys):
+    # RE-TD3: seeds 0-6 walk from 2,000 env steps, seeds 7-9 never (rate 0.5); TD3 dominates it
+    # on every score; SAC has RE-TD3's returns, in another order, and no walking rate.
+    retd3_rates = {1000: [0.2] * 10, 2000: [0.95] * 7 + [0.5] * 3, 3000: [1.0] * 7 + [0.5] * 3}
+    runs = [
+        _write_run(tmp_path / "exp" / "retd3_n4", "retd3", 4, [100.0 + i for i in range(10)], retd3_rates),
+        _write_run(tmp_path / "exp" / "td3", "td3", 2, [200.0 + i for i in range(10)],
+                   {s: [1.0] * 10 for s in (1000, 2000, 3000)}, rate_in_summary=False),  # metrics.csv only
+        _write_run(tmp_path / "exp" / "sac", "sac", 2, [109.0 - i for i in range(10)], None),
+    ]
+    out = tmp_path / "stats"
+    rc = experiments.main(["stats", "--runs", str(tmp_path / "exp"), "--out", str(out), "--all-pairs", *BOOTSTRAP])
+    assert rc == 0
+    report = json.loads((out / "stats.json").read_text())
+    assert report["reference"] == "RE-TD3"
+    re, td3, sac = (report["learners"][k] for k in ("RE-TD3", "TD3", "SAC"))
+    assert re["iqm"]["final_return"]["point"] == pytest.approx(104.5)  # mean of 102..107
+    assert re["iqm"]["walking_rate"]["point"] == pytest.approx((0.5 + 5 * 1.0) / 6)
+    assert re["per_seed"]["steps_to_walk"] == [2000.0] * 7 + [None] * 3  # null: never walked
+    assert re["walked"] == 7 and re["iqm"]["steps_to_walk"]["censored"] == 3
+    # Censored at the budget, 3,000: the middle six of [2000 x 7, 3000 x 3] are [2000 x 5, 3000].
+    assert re["iqm"]["steps_to_walk"]["point"] == pytest.approx((5 * 2000 + 3000) / 6)
+    assert td3["per_seed"]["walking_rate"] == [1.0] * 10 and td3["per_seed"]["steps_to_walk"] == [1000.0] * 10
+    assert set(sac["iqm"]) == {"final_return"}
+    imp = report["improvement"]
+    for key in ("final_return", "steps_to_walk"):
+        assert imp[key]["TD3"]["p"] == {"point": 1.0, "low": 1.0, "high": 1.0} and imp[key]["TD3"]["better"] == "TD3"
+    # Walking rates 1.0 x 10 against 1.0 x 7 and 0.5 x 3: ties count half, (7 / 2 + 3) / 10.
+    assert imp["walking_rate"]["TD3"]["p"]["point"] == pytest.approx(0.65) and imp["walking_rate"]["TD3"]["better"] == "TD3"
+    assert imp["final_return"]["SAC"]["p"]["point"] == 0.5 and imp["final_return"]["SAC"]["better"] is None
+    assert set(imp["walking_rate"]) == {"TD3"}  # SAC has no walking rate
+    pairs = {(v["a"], v["b"]): v for v in report["pairs"]["final_return"]}
+    assert set(pairs) == {("RE-TD3", "SAC"), ("RE-TD3", "TD3"), ("SAC", "TD3")}  # the runs' order: by name
+    assert pairs[("SAC", "TD3")]["better"] == "TD3" and pairs[("SAC", "TD3")]["p"]["point"] == 0.0
+    assert pairs[("SAC", "TD3")]["text"] == "TD3 > SAC: P(TD3 > SAC) = 1.00 [1.00, 1.00] (95 % CI, 10 vs 10 seeds)"
+    md = (out / "stats.md").read_text()
+    iqm_table, improvement_table = md.split("P(learner > RE-TD3)")
+    rows = {l.split(" | ")[0][2:]: l for l in iqm_table.splitlines() if l.startswith("| ")}
+    assert rows["RE-TD3"].startswith("| RE-TD3 | 10 | 3,000 | 104 [")
+    assert "| ≥ 2,167 [" in rows["RE-TD3"] and rows["RE-TD3"].endswith("(7/10) |")  # a lower bound
+    assert rows["SAC"].startswith("| SAC | 10 | 3,000 | 104 [") and rows["SAC"].endswith("| n/a | n/a |")
+    rows = {l.split(" | ")[0][2:]: l for l in improvement_table.splitlines() if l.startswith("| ")}
+    assert "RE-TD3" not in rows
+    assert rows["TD3"].startswith("| TD3 | 1.00 [1.00, 1.00] **TD3** | 0.65 [")
+    assert rows["TD3"].endswith("**TD3** | 1.00 [1.00, 1.00] **TD3** |")
+    assert rows["SAC"].startswith("| SAC | 0.50 [") and rows["SAC"].endswith("not separated | n/a | n/a |")
+    assert "- final evaluation return: TD3 > SAC: P(TD3 > SAC)" in md  # a pair without the reference
+    assert md in capsys.readouterr().out
+    _nonblank(out / "iqm_intervals.png")
+    _nonblank(out / "performance_profiles.png")
+    profile = report["performance_profiles"]["final_return"]
+    assert profile["profiles"]["TD3"]["fraction"][0] == 1.0 and profile["profiles"]["RE-TD3"]["fraction"][-1] == 0.0
+    # Another reference, as labelled in the tables.
+    rc = experiments.main(["stats", "--runs", *map(str, runs), "--out", str(tmp_path / "s2"), "--reference", "SAC",
+                           *BOOTSTRAP])
+    assert rc == 0 and set(json.loads((tmp_path / "s2" / "stats.json").read_text())["improvement"]["final_return"]) == {
+        "RE-TD3", "TD3"}
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--reference", "PPO"], "--reference 'PPO': not one of the runs' labels ['RE-TD3']"),
+    (["--bootstrap-reps", "0"], "--bootstrap-reps: bootstrap reps must be a positive integer"),
+])
+def test_stats_command_refuses_bad_flags(tmp_path, capsys, args, message):
+    run = _write_run(tmp_path / "retd3_n4", "retd3", 4, [1.0, 2.0], None)
+    assert experiments.main(["stats", "--runs", str(run), "--out", str(tmp_path / "s"), *args]) == 2
+    assert message in capsys.readouterr().err
+
+
+# --- Q-estimation bias from the runs' checkpoints ----------------------------------------------------
+
+
+def test_q_bias_of_the_runs_checkpoints(exp, tmp_path):
+    from retd3_jax import q_bias
+
+    # The restored policy rolled out from the evaluation's keys is the final evaluation's episode.
+    run = q_bias.RunAgents(exp["out"] / "retd3_n4")
+    try:
+        assert run.steps() == [320]
+        agent = run.agent(320)
+        traj = jax.jit(q_bias.make_rollout(run.env, EPISODE))(agent.actor_params, run.keys(1).reshape(-1, 2))
+    finally:
+        run.close()
+    fe = np.load(exp["out"] / "retd3_n4" / "final_eval.npz")
+    np.testing.assert_allclose(np.asarray(traj.reward).sum(-1), fe["returns"][:, 0], rtol=1e-4)
+    np.testing.assert_array_equal(np.asarray(traj.alive).sum(-1), fe["lengths"][:, 0])
+
+    out = tmp_path / "bias"
+    assert q_bias.main([str(exp["out"] / "retd3_n4"), str(exp["out"] / "td3"), "--out", str(out),
+                        "--tail", "extend", "--tolerance", "0.5"]) == 0
+    results = json.loads((out / "q_bias.json").read_text())
+    assert [(r["algo"], r["n_critics"]) for r in results] == [("retd3", 4), ("td3", 2)]
+    for r in results:
+        assert r["horizon"] == 69 and r["rollout_length"] == EPISODE + 69 - 1 and r["episodes"] == 1
+        (c,) = r["checkpoints"]
+        # Every alive state of the evaluated episode is measured (the tail rolls on past it).
+        lengths = np.load(Path(r["run"]) / "final_eval.npz")["lengths"][:, 0]
+        assert c["env_steps"] == 320 and c["states"] >= lengths.sum() > 0
+        for p in c["per_seed"]:
+            critics = [p["bias"][f"critic_{i}"] for i in range(r["n_critics"])]
+            assert p["bias"]["mean"] == pytest.approx(np.mean(critics), abs=1e-4)
+            assert p["bias"]["target"] <= p["bias"]["mean"] + 1e-6  # a pair's min is below the ensemble mean
+    assert "| RE-TD3 (N=4) | 320 | 2 |" in (out / "q_bias.md").read_text()
+    _nonblank(out / "q_bias.png")
+
+
 # --- figure data -----------------------------------------------------------------------------------
 
 
@@ -321,9 +477,11 @@ def test_plot_redraws_the_same_numbers_from_run_directories(exp, tmp_path, monke
     monkeypatch.setattr(runner, "run", spy)
     out = tmp_path / "figs"
     rc = experiments.main(["plot", "--runs", str(exp["out"] / "retd3_n4"), str(exp["out"] / "td3"),
-                           "--out", str(out), "--no-render"])
+                           "--out", str(out), "--no-render", *BOOTSTRAP])
     assert rc == 0 and spy.calls == []
     assert json.loads((out / "table.json").read_text()) == json.loads((exp["compare"] / "table.json").read_text())
+    # The bootstrap is seeded: the same intervals, to the last digit.
+    assert (out / "stats.json").read_text() == (exp["compare"] / "stats.json").read_text()
     redrawn = json.loads((out / "figure_data.json").read_text())
     original = json.loads((exp["compare"] / "figure_data.json").read_text())
     assert redrawn["reward_vs_steps"] == original["reward_vs_steps"]
@@ -333,7 +491,7 @@ def test_plot_redraws_the_same_numbers_from_run_directories(exp, tmp_path, monke
 
 def test_plot_of_a_whole_directory_picks_the_mode(exp, tmp_path):
     # Three runs of two algorithms -> compare, RE-TD3 runs told apart by N.
-    rc = experiments.main(["plot", "--runs", str(exp["out"]), "--out", str(tmp_path / "all"), "--no-render"])
+    rc = experiments.main(["plot", "--runs", str(exp["out"]), "--out", str(tmp_path / "all"), "--no-render", *BOOTSTRAP])
     assert rc == 0
     table = json.loads((tmp_path / "all" / "table.json").read_text())
     assert table["mode"] == "compare"
@@ -342,7 +500,7 @@ def test_plot_of_a_whole_directory_picks_the_mode(exp, tmp_path):
     for name in ("retd3_n2", "retd3_n4"):
         shutil.copytree(exp["out"] / name, tmp_path / "copy" / name)
     rc = experiments.main(["plot", "--runs", str(tmp_path / "copy" / "retd3_n2"), str(tmp_path / "copy" / "retd3_n4"),
-                           "--no-render"])
+                           "--no-render", *BOOTSTRAP])
     assert rc == 0
     table = json.loads((tmp_path / "copy" / "figures" / "ablate-n" / "table.json").read_text())
     assert table["mode"] == "ablate-n" and [r["n_critics"] for r in table["rows"]] == [2, 4]

@@ -90,6 +90,8 @@ def test_discounted_returns_of_a_constant_reward():
 
 @pytest.mark.parametrize("algo, offsets, target", [
     ("retd3", [0.5, -1.0, 2.0, 3.0], expected_pair_min([0.5, -1.0, 2.0, 3.0])),
+    ("retd3_pair", [0.5, -1.0, 2.0, 3.0], expected_pair_min([0.5, -1.0, 2.0, 3.0])),
+    ("retd3_mean", [0.5, 1.0, -2.0, 3.0], 0.5),  # the fixed pair (0, 1), whatever the others say
     ("td3", [0.25, -0.75], -0.75),
     ("ddpg", [1.5], 1.5),
 ])
