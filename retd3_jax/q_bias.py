@@ -29,8 +29,9 @@ exact: the value after a termination is 0). The missing tail is then at most tol
 `--tail truncate` (default) rolls out L = T steps, the evaluation episode itself: nothing is
 extrapolated, but only t <= T - H is measured (the first 142 of 600 steps at gamma 0.99), unless the
 episode fell. `--tail extend` rolls the same policy on for L = T + H - 1 steps, so every state of
-the T-step episode is measured; the env is time-homogeneous (its generator phase comes from the
-simulated time), but past T the observed base position leaves the range the policy trained on.
+the T-step episode is measured; the env is Markov in its simulator state (the generator's phase
+comes from the simulated time), so past T the rollout is the policy's own continuation, though
+there the observed base position leaves the range the policy trained on.
 
 Supported: the algorithms of `TARGET_STYLE`, td3, retd3 and ddpg among them; not SAC, whose critics
 estimate its stochastic policy's soft value, entropy bonus included, rather than the deterministic
@@ -355,7 +356,11 @@ def bias_over_training(run_dir: str | Path, episodes: int | None = None, tail: s
 
 
 def label(result: dict[str, Any]) -> str:
-    return f"RE-TD3 (N={result['n_critics']})" if result["algo"] == "retd3" else result["algo"].upper()
+    """The run's learner as the experiment tables name it, with N for RE-TD3 and its variants."""
+    from retd3_jax.figures import DISPLAY
+
+    name = DISPLAY.get(result["algo"], result["algo"].upper())
+    return f"{name} (N={result['n_critics']})" if result["algo"].startswith("retd3") else name
 
 
 def markdown(results: Sequence[dict[str, Any]]) -> str:
