@@ -374,7 +374,8 @@ def bootstrap_of(args: argparse.Namespace):
     try:
         return Bootstrap(reps=args.bootstrap_reps, seed=args.bootstrap_seed)
     except ValueError as e:
-        raise ExperimentError(f"--bootstrap-reps: {e}") from None
+        flag = "--bootstrap-seed" if str(e).startswith("bootstrap seed") else "--bootstrap-reps"
+        raise ExperimentError(f"{flag}: {e}") from None
 
 
 def draw(run_dirs: Sequence[Path], out: Path, mode: str, args: argparse.Namespace) -> dict[str, Any]:

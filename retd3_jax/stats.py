@@ -53,6 +53,8 @@ class Bootstrap:
     def __post_init__(self):
         if int(self.reps) != self.reps or self.reps < 1:
             raise ValueError(f"bootstrap reps must be a positive integer, got {self.reps!r}")
+        if int(self.seed) != self.seed or not 0 <= self.seed < 2 ** 32:  # NumPy's legacy seeds
+            raise ValueError(f"bootstrap seed must be an integer in [0, 2^32), got {self.seed!r}")
         if not 0.0 < self.confidence < 1.0:
             raise ValueError(f"bootstrap confidence must be in (0, 1), got {self.confidence!r}")
 

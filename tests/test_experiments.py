@@ -376,6 +376,7 @@ def test_stats_command_on_known_runs(tmp_path, capsys):
 @pytest.mark.parametrize("args, message", [
     (["--reference", "PPO"], "--reference 'PPO': not one of the runs' labels ['RE-TD3']"),
     (["--bootstrap-reps", "0"], "--bootstrap-reps: bootstrap reps must be a positive integer"),
+    (["--bootstrap-seed", "-1"], "--bootstrap-seed: bootstrap seed must be an integer in"),
 ])
 def test_stats_command_refuses_bad_flags(tmp_path, capsys, args, message):
     run = _write_run(tmp_path / "retd3_n4", "retd3", 4, [1.0, 2.0], None)

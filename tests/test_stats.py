@@ -145,6 +145,7 @@ def test_bad_scores_are_refused_naming_the_learner(scores, message):
     ({"reps": 0}, "reps must be a positive integer"),
     ({"reps": 2.5}, "reps must be a positive integer"),
     ({"confidence": 1.0}, "confidence must be in"),
+    ({"seed": -1}, "seed must be an integer in"),
 ])
 def test_bad_bootstrap_settings_are_refused(kwargs, message):
     with pytest.raises(ValueError, match=message):
