@@ -1,0 +1,79 @@
+"""The default LaikagoWalk's 50-step zero-action rollout, kept in tests/data/flat_rollout.npz.
+
+    JAX_PLATFORMS=cpu python tests/flat_reference.py   # rewrites the file
+
+The stored rollout is that of the env at commit f7ab4a5, which had no terrain or perturbation code;
+`tests/test_terrain.py::test_flat_default_rollout_is_bit_identical_to_the_stored_one` replays it with
+the code of the tree and demands equal bits. Bits depend on the XLA build and the CPU's
+instruction set, so the file also records where it was made (`fingerprint`); elsewhere the test
+says so and skips rather than report a false difference.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import platform
+import sys
+from pathlib import Path
+
+# The flags the test suite compiles with (tests/conftest.py): the bits depend on them.
+os.environ.setdefault("JAX_PLATFORMS", "cpu")
+if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
+    os.environ["XLA_FLAGS"] = f"{os.environ.get('XLA_FLAGS', '')} --xla_backend_optimization_level=0".strip()
+
+import numpy as np  # noqa: E402
+
+REFERENCE = Path(__file__).resolve().parent / "data" / "flat_rollout.npz"
+NUM_ENVS = 2
+STEPS = 50
+
+
+def fingerprint() -> dict[str, str]:
+    import jax
+    import jaxlib
+    import mujoco
+
+    flags = ""
+    try:
+        cpuinfo = Path("/proc/cpuinfo").read_text().split("\n")
+        line = next(x for x in cpuinfo if x.startswith("flags"))
+        flags = " ".join(sorted(f for f in line.split(":")[1].split() if f in ("avx2", "avx512f", "fma", "sse4_2")))
+    except (OSError, StopIteration):
+        pass
+    return {
+        "jax": jax.__version__, "jaxlib": jaxlib.__version__, "mujoco": mujoco.__version__,
+        "machine": platform.machine(), "cpu_flags": flags, "xla_flags": os.environ.get("XLA_FLAGS", ""),
+        "backend": jax.default_backend(),
+    }
+
+
+def rollout(env=None) -> dict[str, np.ndarray]:
+    """`NUM_ENVS` default envs (keys split from PRNGKey(0)) for `STEPS` zero-action steps, vmapped
+    and jitted; per step: qpos, qvel, obs, reward, done."""
+    import jax
+    import jax.numpy as jnp
+
+    from retd3_jax import envs
+
+    env = env or envs.make("LaikagoWalk")
+    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+    state = reset(jax.random.split(jax.random.PRNGKey(0), NUM_ENVS))
+    out = {k: [] for k in ("qpos", "qvel", "obs", "reward", "done")}
+    for _ in range(STEPS):
+        state = step(state, jnp.zeros((NUM_ENVS, env.action_size)))
+        for k, v in (("qpos", state.pipeline_state.qpos), ("qvel", state.pipeline_state.qvel), ("obs", state.obs),
+                     ("reward", state.reward), ("done", state.done)):
+            out[k].append(np.asarray(v))
+    return {k: np.stack(v) for k, v in out.items()}
+
+
+def main() -> int:
+    REFERENCE.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(REFERENCE, fingerprint=np.array(json.dumps(fingerprint())), **rollout())
+    print(f"wrote {REFERENCE}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
