@@ -1,4 +1,4 @@
-"""LaikagoWalk: the paper's gait task on flat ground, as a Brax-API MJX environment.
+"""LaikagoWalk: the paper's gait task, on flat ground by default, as a Brax-API MJX environment.
 
 Observation (37): 12 joint angles, 12 joint velocities (SDK/motor convention), 4 binary foot
 contacts, base position, roll/pitch/yaw, base linear acceleration (base frame). Action (12) in
@@ -13,8 +13,13 @@ tan(0.16 (roll^2 + pitch^2)), r_e = -(motor energy spent in the step, J). The pe
 scales s_* make walking beat standing still; docs/model.md has the measurements.
 
 The env is Markov in MuJoCo's data alone (generator phase from `data.time`; progress and
-acceleration from the state before the step), so Brax's auto-reset, which swaps in the first
-pipeline state but keeps `info`, resets everything that matters.
+acceleration from the state before the step; an episode's randomised model and perturbation state
+in `data.userdata`), so Brax's auto-reset, which swaps in the first pipeline state but keeps
+`info`, resets everything that matters.
+
+Beyond the paper, all off by default (docs/terrain.md): `terrain` (rough heightfield, low steps,
+slope: `retd3_jax.envs.terrain`), and `randomize`, `obs_noise`, `push` (domain randomisation and
+perturbations: `retd3_jax.envs.randomize`). Observation and action stay the paper's 37 and 12.
 """
 
 from __future__ import annotations
@@ -31,7 +36,8 @@ from ml_collections import config_dict
 from mujoco import mjx
 
 from retd3_jax import robot
-from retd3_jax.envs.bounded_solver import fixed_trip_step
+from retd3_jax.envs import randomize, terrain
+from retd3_jax.envs.bounded_solver import fixed_trip_step, with_bounded_loop
 
 METRIC_NAMES = robot.METRIC_NAMES
 
@@ -65,7 +71,10 @@ def default_config() -> config_dict.ConfigDict:
             drift_penalty=1.0,  # progress lost per metre moved sideways
             direction=(1.0, 0.0),
         ),
+        # Both measured from the ground under the base on uneven terrain.
         termination=config_dict.create(min_base_height=0.25, max_tilt=0.8),
+        terrain=terrain.default_config(),
+        **randomize.default_configs(),
     )
 
 
@@ -124,6 +133,8 @@ def _validate(config: config_dict.ConfigDict) -> None:
         )
     if len(config.reward.direction) != 2 or np.linalg.norm(config.reward.direction) == 0:
         raise ValueError(f"reward.direction must be a non-zero 2-vector, got {config.reward.direction}")
+    terrain.validate(config.terrain)
+    randomize.validate(config)
 
 
 class LaikagoWalk(Env):
@@ -134,11 +145,19 @@ class LaikagoWalk(Env):
         self._config = cfg = _built_config(config, overrides)
 
         mj_model = mujoco.MjModel.from_xml_path(str(robot.SCENE_XML))
+        body_names = [mj_model.body(i).name for i in range(mj_model.nbody)]
+        self.terrain = terrain.build(cfg.terrain)
+        self.perturbations = perturb = randomize.Perturbations(cfg, body_names)
+        ground = ["floor"]
+        if not self.terrain.flat or perturb.size:
+            # The terrain's geoms, and userdata slots for an episode's draws (randomize.py).
+            spec = mujoco.MjSpec.from_file(str(robot.SCENE_XML))
+            ground = self.terrain.add_to_spec(spec)
+            spec.nuserdata = perturb.size
+            mj_model = spec.compile()
         mj_model.opt.timestep = cfg.sim_dt
         self.mj_model = mj_model
         self._mjx_model = mjx.put_model(mj_model, impl="jax")
-        # The same physics as mjx.step, without the solver's host round trips on a GPU.
-        self._mjx_step = fixed_trip_step(self._mjx_model)
         self._n_substeps = int(cfg.n_substeps)
 
         home = mj_model.key("home")
@@ -146,6 +165,23 @@ class LaikagoWalk(Env):
         self._joint_lower, self._joint_upper = (jnp.asarray(v) for v in robot.urdf_joint_limits())
         self._toe_body_ids = np.array([mj_model.body(n).id for n in robot.TOE_LINKS])
         self._base_body_id = mj_model.body(robot.BASE_LINK).id
+        self._ground_geoms = np.array([mj_model.geom(n).id for n in ground])
+        self._contact_geoms = np.concatenate([[mj_model.geom(n).id for n in robot.TOE_LINKS], self._ground_geoms])
+        # subtree[i, j] = 1 where body j lies in body i's subtree (for body_subtreemass).
+        subtree = np.eye(mj_model.nbody)
+        for j in range(mj_model.nbody - 1, 0, -1):
+            subtree[mj_model.body_parentid[j]] += subtree[j]
+        self._subtree = np.minimum(subtree, 1.0)
+        self._noise_std = jnp.asarray(perturb.noise_std())
+        if perturb.model_randomised:
+            base = self._mjx_model
+            # The episode's model fields are inputs of the step rather than constants of it.
+            self._mjx_step = with_bounded_loop(lambda fields, data: mjx.step(base.tree_replace(fields), data),
+                                               int(base.opt.iterations))
+        else:
+            # The same physics as mjx.step, without the solver's host round trips on a GPU.
+            fixed = fixed_trip_step(self._mjx_model)
+            self._mjx_step = lambda fields, data: fixed(data)
         self._generator = {k: float(v) for k, v in cfg.generator.items()}
         direction = np.asarray(cfg.reward.direction, dtype=np.float32)
         self._direction = jnp.asarray(direction / np.linalg.norm(direction))
@@ -193,38 +229,79 @@ class LaikagoWalk(Env):
         joints = jnp.clip(joints, self._joint_lower, self._joint_upper)
         qpos = self._home_qpos.at[7:].set(joints)
         data = mjx.make_data(self._mjx_model, impl="jax").replace(qpos=qpos, ctrl=joints)
+        perturb = self.perturbations
+        model = self._mjx_model
+        if perturb.size:
+            rng, draw_key = jax.random.split(rng)
+            params = perturb.params_from_uniform(jax.random.uniform(draw_key, (perturb.n_uniform,)), jnp)
+            data = data.replace(userdata=perturb.userdata(params))
+            model = model.tree_replace(self.randomized_fields(data))
         # Positions only (no collision, no constraint solve): auto-reset runs this every control step
         # in every env, and mjx.step recomputes the rest from qpos/qvel (tests/test_env.py checks the
         # trajectory equals one started from a full mjx.forward).
-        data = mjx.com_pos(self._mjx_model, mjx.kinematics(self._mjx_model, data))
+        data = mjx.com_pos(model, mjx.kinematics(model, data))
+        if not self.terrain.flat:
+            # The start may lie over bumps, a box or the incline (a moved terrain, a course that
+            # starts under the robot): the toe over the highest ground touches it, the others hang
+            # above theirs.
+            lift = jnp.max(self.ground_height(data.xpos[self._toe_body_ids, :2], data))
+            data = mjx.com_pos(model, mjx.kinematics(model, data.replace(qpos=data.qpos.at[2].add(lift))))
         zero = jnp.zeros(())
         obs = self._observation(data, jnp.zeros(3))
+        info = {"rng": rng}
+        if perturb.noise:
+            info["rng"], key = jax.random.split(rng)
+            obs = obs + self._noise_std * jax.random.normal(key, obs.shape)
+        if perturb.push_on:
+            info["push"] = jnp.zeros(2)
         metrics = {name: zero for name in METRIC_NAMES}
         metrics["com_height"] = data.subtree_com[self._base_body_id, 2]
-        return State(data, obs, zero, zero, metrics, {"rng": rng})
+        return State(data, obs, zero, zero, metrics, info)
 
     def _step(self, state: State, action: jax.Array) -> State:
         cfg = self._config
+        perturb = self.perturbations
         before = state.pipeline_state
         action = jnp.clip(action, -1.0, 1.0)
+        userdata = before.userdata
+        if perturb.delay[1] > 0:
+            action, userdata = perturb.delayed_action(userdata, action)
         target_sdk = self.generator_targets(before.time) + cfg.action_scale * action
         ctrl = robot.sdk_to_urdf(target_sdk, jnp)
         ctrl = jnp.clip(ctrl, self._joint_lower, self._joint_upper)
-        data, energy = self._physics(before.replace(ctrl=ctrl))
+        data, energy = self._physics(before.replace(ctrl=ctrl, userdata=userdata), self.randomized_fields(before))
 
         finite = jnp.all(jnp.isfinite(data.qpos)) & jnp.all(jnp.isfinite(data.qvel)) & jnp.isfinite(energy)
         # A blown-up state never leaves the env: keep the last good one, which auto-reset then replaces.
         data = jax.tree.map(lambda new, old: jnp.where(finite, new, old), data, before)
         energy = jnp.where(finite, energy, 0.0)
 
+        info = state.info
+        if perturb.needs_step_key:
+            rng, noise_key, push_key = jax.random.split(info["rng"], 3)
+            info = {**info, "rng": rng}
+        if perturb.push_on:
+            # After the physics, so the step's state carries exactly the kick (tests/test_terrain.py).
+            steps_slot = perturb.layout["steps"]
+            steps = data.userdata[steps_slot][0] + 1.0
+            interval = data.userdata[perturb.layout["push_interval"]][0]
+            kick = perturb.push_kick(jax.random.uniform(push_key, (2,)), steps, interval, self._direction, jnp)
+            data = data.replace(qvel=data.qvel.at[:2].add(kick), userdata=data.userdata.at[steps_slot].set(steps))
+            info = {**info, "push": kick}
+
         lin_acc = (data.qvel[:3] - before.qvel[:3]) / self.dt
         obs = self._observation(data, lin_acc)
+        if perturb.noise:
+            obs = obs + self._noise_std * jax.random.normal(noise_key, obs.shape)
         rpy = robot.quat_to_rpy(data.qpos[3:7], jnp)
         step = data.qpos[:2] - before.qpos[:2]
         progress, lateral = robot.along_across(self._direction, step, jnp)
         terms = robot.reward_terms(progress, lateral, rpy[0], rpy[1], energy, cfg.reward, self.dt, jnp)
         reward = jnp.where(finite, sum(terms.values()), 0.0)
-        fell = robot.has_fallen(data.qpos[2], rpy[0], rpy[1], cfg.termination)
+        base_height = data.qpos[2]
+        if not self.terrain.flat:
+            base_height = base_height - self.ground_height(data.qpos[:2], data)
+        fell = robot.has_fallen(base_height, rpy[0], rpy[1], cfg.termination)
         done = (fell | ~finite).astype(jnp.float32)
         forward_distance, y_deviation = robot.along_across(self._direction, data.qpos[:2], jnp)
         metrics = {
@@ -240,14 +317,30 @@ class LaikagoWalk(Env):
         # Metrics other wrappers put in (Brax's own training wrappers add some) are kept: the state's
         # pytree structure may not change from step to step under a scan.
         metrics = {**state.metrics, **metrics}
-        return state.replace(pipeline_state=data, obs=obs, reward=reward, done=done, metrics=metrics)
+        return state.replace(pipeline_state=data, obs=obs, reward=reward, done=done, metrics=metrics, info=info)
 
     # --- pieces -------------------------------------------------------------------------------
     def generator_targets(self, time: jax.Array) -> jax.Array:
         """SDK joint targets of the open-loop trot at simulation time `time` (zero-action gait)."""
         return robot.trajectory_generator(time, self._generator, jnp)
 
-    def _physics(self, data: mjx.Data) -> tuple[mjx.Data, jax.Array]:
+    def randomized_fields(self, data: mjx.Data) -> dict[str, jax.Array]:
+        """The episode's randomised `mjx.Model` fields (name -> array) drawn into `data.userdata` at
+        reset; empty when nothing of the model is randomised. Vmapped over envs, the per-env batch."""
+        perturb = self.perturbations
+        if not perturb.model_randomised:
+            return {}
+        return perturb.model_fields(self._mjx_model, perturb.params(data.userdata), self._contact_geoms,
+                                    self._ground_geoms, self._subtree, self._base_body_id)
+
+    def ground_height(self, xy: jax.Array, data: mjx.Data) -> jax.Array:
+        """Height of the ground under the points `xy` (..., 2), where this episode's terrain lies."""
+        offset = None
+        if "terrain_offset" in self.perturbations.param_sizes:
+            offset = data.userdata[self.perturbations.layout["terrain_offset"]]
+        return self.terrain.height(xy, offset, jnp)
+
+    def _physics(self, data: mjx.Data, fields: dict[str, jax.Array]) -> tuple[mjx.Data, jax.Array]:
         """n_substeps of MJX; energy = sum |torque * joint velocity| * dt, the torque applied over a
         substep times the velocity at its start (the same rule the PyBullet replay uses)."""
         dt = self._config.sim_dt
@@ -255,7 +348,7 @@ class LaikagoWalk(Env):
         def substep(carry, _):
             data, energy = carry
             joint_velocity = data.qvel[6:]
-            data = self._mjx_step(data)
+            data = self._mjx_step(fields, data)
             energy = energy + jnp.sum(jnp.abs(data.actuator_force * joint_velocity)) * dt
             return (data, energy), None
 
@@ -266,7 +359,10 @@ class LaikagoWalk(Env):
         return data, energy
 
     def _observation(self, data: mjx.Data, lin_acc_world: jax.Array) -> jax.Array:
-        toe_heights = data.xpos[self._toe_body_ids, 2]
+        toes = data.xpos[self._toe_body_ids]
+        toe_heights = toes[:, 2]
+        if not self.terrain.flat:
+            toe_heights = toe_heights - self.ground_height(toes[:, :2], data)
         return robot.build_observation(
             data.qpos[7:], data.qvel[6:], toe_heights, data.qpos[:3], data.qpos[3:7], lin_acc_world, jnp
         ).astype(jnp.float32)
