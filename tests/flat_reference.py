@@ -48,16 +48,19 @@ def fingerprint() -> dict[str, str]:
     }
 
 
-def rollout(env=None) -> dict[str, np.ndarray]:
+def rollout(functions=None) -> dict[str, np.ndarray]:
     """`NUM_ENVS` default envs (keys split from PRNGKey(0)) for `STEPS` zero-action steps, vmapped
-    and jitted; per step: qpos, qvel, obs, reward, done."""
+    and jitted; per step: qpos, qvel, obs, reward, done. `functions`: (env, jit(vmap(env.reset)),
+    jit(vmap(env.step))) of a default env, where the caller has them compiled already."""
     import jax
     import jax.numpy as jnp
 
     from retd3_jax import envs
 
-    env = env or envs.make("LaikagoWalk")
-    reset, step = jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+    if functions is None:
+        env = envs.make("LaikagoWalk")
+        functions = env, jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
+    env, reset, step = functions
     state = reset(jax.random.split(jax.random.PRNGKey(0), NUM_ENVS))
     out = {k: [] for k in ("qpos", "qvel", "obs", "reward", "done")}
     for _ in range(STEPS):
