@@ -4,8 +4,12 @@ the MJCF, for replaying exported policies in the paper's simulator (`validate_py
 Everything that defines the task (joint order, SDK<->URDF conventions, PD gains, torque limit, time
 step, substeps, gravity, friction, joint ranges, the trajectory generator, the observation) comes
 from `retd3_jax.robot`; the episode settings (noise, reward weights and scales, termination) come
-from an env config, normally the one recorded in a policy file's spec. Only NumPy, PyBullet and
-(for the `home` keyframe) C MuJoCo are imported: no JAX.
+from an env config, normally the one recorded in a policy file's spec. The simulation runs in NumPy
+and PyBullet only; the terrain and the perturbations come from the same definitions as the MJX
+env's (`retd3_jax.envs.terrain`, `retd3_jax.envs.randomize`): the same height grid through
+`p.GEOM_HEIGHTFIELD`, the same boxes, the same per-episode draws and pushes (from NumPy's generator,
+so the same distributions, not the same numbers). What PyBullet lacks: `randomize.com_offset`
+(PyBullet reports the base's centre-of-mass frame, and this class reads it as the link frame).
 
 The one thing deliberately *not* matched is the physics engine: PyBullet's soft toe contacts
 (stiffness 30000, damping 1000, from the URDF), its sequential-impulse solver and its explicit PD
@@ -81,6 +85,23 @@ class LaikagoBullet:
         self.direction = direction / np.linalg.norm(direction)
         self.home = home_qpos()
         self.joint_lower, self.joint_upper = robot.urdf_joint_limits()
+        from ml_collections import config_dict
+
+        from retd3_jax.envs import laikago, randomize, terrain
+
+        # The whole config, new groups at their defaults where `config` predates them.
+        full = config_dict.ConfigDict(laikago.resolved_config(_plain(cfg)))
+        self.terrain = terrain.build(full.terrain)
+        self.perturbations = randomize.Perturbations(full, _mjcf_body_names())
+        if self.perturbations.com_offset > 0:
+            raise NotImplementedError("LaikagoWalk config 'randomize.com_offset' is not supported in PyBullet "
+                                      "(set it to 0 for a PyBullet replay)")
+        self.noise_std = self.perturbations.noise_std().astype(np.float64)
+        # The nominal episode until `reset` draws one.
+        self.episode: dict[str, np.ndarray] = {}
+        self._rng = np.random.default_rng(0)
+        self.history = np.zeros((self.perturbations.delay[1], robot.ACTION_SIZE))
+        self.last_push = np.zeros(2)
         self._options = dict(
             linear_damping=linear_damping, angular_damping=angular_damping, joint_limits=joint_limits,
             solver_iterations=solver_iterations,
@@ -96,7 +117,7 @@ class LaikagoBullet:
 
     # --- world ---------------------------------------------------------------------------------
     def _build(self) -> None:
-        """Load plane and robot afresh, so no contact cache or solver warm start leaks between episodes."""
+        """Load ground and robot afresh, so no contact cache or solver warm start leaks between episodes."""
         p, c = self._p, self.client
         import pybullet_data
 
@@ -106,7 +127,11 @@ class LaikagoBullet:
         if self._options["solver_iterations"] is not None:
             params["numSolverIterations"] = int(self._options["solver_iterations"])
         p.setPhysicsEngineParameter(physicsClientId=c, **params)
-        self.plane = p.loadURDF(str(Path(pybullet_data.getDataPath()) / "plane.urdf"), physicsClientId=c)
+        self.ground = []
+        if self.terrain.floor:
+            self.ground.append(p.loadURDF(str(Path(pybullet_data.getDataPath()) / "plane.urdf"), physicsClientId=c))
+        self.ground += add_terrain(p, c, self.terrain, self.terrain_offset())
+        self.plane = self.ground[0]
         # No flags: PyBullet's Laikago envs load it this way (inertias recomputed from the collision
         # shapes, which the MJCF copies; no self-collision).
         self.body = p.loadURDF(str(urdf_path()), self.home[:3].tolist(), [0, 0, 0, 1], physicsClientId=c)
@@ -122,11 +147,28 @@ class LaikagoBullet:
         self.joints = [by_joint[n] for n in robot.JOINT_NAMES]
         self.toes = [by_link[n] for n in robot.TOE_LINKS]
         self.links = sorted(by_link.values())
+        self._link_of = {robot.BASE_LINK: -1, **by_link}
+
+        episode = self.episode
+        friction = float(episode["friction"][0]) if "friction" in episode else robot.FRICTION
+        for ground in self.ground:
+            # PyBullet multiplies the two bodies' frictions (the toes keep 1.0), MuJoCo takes the
+            # larger: the MJX env sets toes and ground alike, so both give `friction`.
+            p.changeDynamics(ground, -1, lateralFriction=friction, physicsClientId=c)
+        if "mass_scale" in episode:
+            for name, scale in zip(self.perturbations.body_names[1:], episode["mass_scale"]):
+                link = self._link_of[name]
+                info = p.getDynamicsInfo(self.body, link, physicsClientId=c)
+                p.changeDynamics(self.body, link, mass=info[0] * scale,
+                                 localInertiaDiagonal=(np.asarray(info[2]) * scale).tolist(), physicsClientId=c)
         self.masses = np.array(
             [p.getDynamicsInfo(self.body, i, physicsClientId=c)[0] for i in [-1] + self.links], dtype=np.float64
         )
+        one = np.ones(robot.NUM_JOINTS)
+        strength = episode.get("strength", one)
+        self.kp = robot.KP * episode.get("kp_scale", one) * strength
+        self.kd = robot.KD * episode.get("kd_scale", one) * strength
 
-        p.changeDynamics(self.plane, -1, lateralFriction=robot.FRICTION, physicsClientId=c)
         for link in [-1] + self.links:
             p.changeDynamics(
                 self.body, link, linearDamping=self._options["linear_damping"],
@@ -143,6 +185,12 @@ class LaikagoBullet:
         p.setJointMotorControlArray(
             self.body, self.joints, p.VELOCITY_CONTROL, forces=[0.0] * robot.NUM_JOINTS, physicsClientId=c
         )
+
+    def terrain_offset(self) -> np.ndarray | None:
+        return self.episode.get("terrain_offset")
+
+    def ground_height(self, xy: np.ndarray) -> np.ndarray:
+        return self.terrain.height(np.asarray(xy, dtype=np.float64), self.terrain_offset(), np)
 
     def close(self) -> None:
         if self.client is not None and self.client >= 0:
@@ -173,8 +221,10 @@ class LaikagoBullet:
         return np.array(pos), np.array([w, x, y, z]), np.array(lin_vel)
 
     def toe_heights(self) -> np.ndarray:
+        """Toe-centre heights above the ground under each toe (above the floor on flat ground)."""
         states = self._p.getLinkStates(self.body, self.toes, computeForwardKinematics=1, physicsClientId=self.client)
-        return np.array([s[4][2] for s in states])
+        toes = np.array([s[4] for s in states])
+        return toes[:, 2] if self.terrain.flat else toes[:, 2] - self.ground_height(toes[:, :2])
 
     def com_height(self) -> float:
         """Whole-robot centre of mass height, as MuJoCo's subtree_com of the chassis."""
@@ -187,7 +237,10 @@ class LaikagoBullet:
     def observation(self, lin_acc_world: np.ndarray) -> np.ndarray:
         q, qd = self.joint_state()
         pos, quat, _ = self.base_state()
-        return robot.build_observation(q, qd, self.toe_heights(), pos, quat, lin_acc_world, np).astype(np.float32)
+        obs = robot.build_observation(q, qd, self.toe_heights(), pos, quat, lin_acc_world, np)
+        if self.perturbations.noise:
+            obs = obs + self.noise_std * self._rng.standard_normal(obs.shape)
+        return obs.astype(np.float32)
 
     # --- episode -------------------------------------------------------------------------------
     def initial_joint_angles(self, rng: np.random.Generator) -> np.ndarray:
@@ -197,18 +250,31 @@ class LaikagoBullet:
         return np.clip(joints, self.joint_lower, self.joint_upper)
 
     def reset(self, rng: np.random.Generator | int | None = None, joint_angles: np.ndarray | None = None) -> np.ndarray:
-        """Start an episode from `home`; joint angles given (URDF convention) or drawn from `rng`."""
+        """Start an episode from `home`; joint angles given (URDF convention) or drawn from `rng`. The
+        episode's randomised parameters, pushes and observation noise come from `rng` after that."""
+        rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
         if joint_angles is None:
-            rng = rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
             joint_angles = self.initial_joint_angles(rng)
         joint_angles = np.asarray(joint_angles, dtype=np.float64)
+        perturb = self.perturbations
+        self.episode = perturb.draw_numpy(rng) if perturb.n_uniform else {}
+        self._rng = rng
+        self.history = np.zeros((perturb.delay[1], robot.ACTION_SIZE))
+        self.last_push = np.zeros(2)
         p, c = self._p, self.client
         self._build()
         w, x, y, z = self.home[3:7]
-        p.resetBasePositionAndOrientation(self.body, self.home[:3].tolist(), [x, y, z, w], physicsClientId=c)
-        p.resetBaseVelocity(self.body, [0, 0, 0], [0, 0, 0], physicsClientId=c)
+        base = self.home[:3].copy()
         for j, angle in zip(self.joints, joint_angles):
             p.resetJointState(self.body, j, float(angle), 0.0, physicsClientId=c)
+        if not self.terrain.flat:
+            # The MJX reset's rule: the toe over the highest ground touches it.
+            p.resetBasePositionAndOrientation(self.body, base.tolist(), [x, y, z, w], physicsClientId=c)
+            toes = np.array([s[4] for s in p.getLinkStates(self.body, self.toes, computeForwardKinematics=1,
+                                                             physicsClientId=c)])
+            base[2] += float(np.max(self.ground_height(toes[:, :2])))
+        p.resetBasePositionAndOrientation(self.body, base.tolist(), [x, y, z, w], physicsClientId=c)
+        p.resetBaseVelocity(self.body, [0, 0, 0], [0, 0, 0], physicsClientId=c)
         self.time = 0.0
         self.steps = 0
         pos, _, _ = self.base_state()
@@ -216,12 +282,18 @@ class LaikagoBullet:
         return self.observation(np.zeros(3))
 
     def pd_torque(self, target_urdf: np.ndarray, q: np.ndarray, qd: np.ndarray) -> np.ndarray:
-        """The MJCF position actuator's law, applied explicitly: kp (q* - q) - kd qdot, clipped."""
-        return np.clip(robot.KP * (target_urdf - q) - robot.KD * qd, -robot.TORQUE_LIMIT, robot.TORQUE_LIMIT)
+        """The MJCF position actuator's law, applied explicitly: kp (q* - q) - kd qdot, clipped (the
+        episode's gains where `randomize` draws them)."""
+        return np.clip(self.kp * (target_urdf - q) - self.kd * qd, -robot.TORQUE_LIMIT, robot.TORQUE_LIMIT)
 
     def targets(self, action: np.ndarray) -> np.ndarray:
-        """Policy action -> clipped URDF joint targets, as `LaikagoWalk.step` computes its ctrl."""
+        """Policy action -> clipped URDF joint targets, as `LaikagoWalk.step` computes its ctrl
+        (delayed by the episode's `action_delay` steps where that is drawn)."""
         action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+        if len(self.history):
+            stacked = np.concatenate([action[None], self.history])
+            action = stacked[int(self.episode["action_delay"][0])]
+            self.history = stacked[:-1]
         target_sdk = robot.trajectory_generator(self.time, self.generator, np) + self.action_scale * action
         return np.clip(robot.sdk_to_urdf(target_sdk, np), self.joint_lower, self.joint_upper)
 
@@ -239,6 +311,14 @@ class LaikagoBullet:
             p.stepSimulation(physicsClientId=c)
         self.time += self.dt
         self.steps += 1
+        if self.perturbations.push_on:
+            # After the physics, as in the MJX env.
+            interval = float(self.episode["push_interval"][0])
+            kick = self.perturbations.push_kick(self._rng.random(2), self.steps, interval, self.direction, np)
+            self.last_push = kick
+            if np.any(kick):
+                lin, ang = p.getBaseVelocity(self.body, physicsClientId=c)
+                p.resetBaseVelocity(self.body, (np.asarray(lin) + [kick[0], kick[1], 0.0]).tolist(), ang, physicsClientId=c)
 
         pos, quat, vel = self.base_state()
         q, qd = self.joint_state()
@@ -250,7 +330,8 @@ class LaikagoBullet:
         progress, lateral = (float(v) for v in robot.along_across(self.direction, step))
         terms = {k: float(v) for k, v in robot.reward_terms(progress, lateral, rpy[0], rpy[1], energy, self.reward_cfg,
                                                             self.dt).items()}
-        fell = bool(robot.has_fallen(pos[2], rpy[0], rpy[1], self.termination))
+        base_height = pos[2] if self.terrain.flat else pos[2] - float(self.ground_height(pos[:2]))
+        fell = bool(robot.has_fallen(base_height, rpy[0], rpy[1], self.termination))
         if not finite:
             terms = dict.fromkeys(terms, 0.0)
         reward = sum(terms.values())
@@ -280,6 +361,46 @@ class LaikagoBullet:
         renderer = p.ER_BULLET_HARDWARE_OPENGL if self.gui else p.ER_TINY_RENDERER
         _, _, rgba, _, _ = p.getCameraImage(width, height, view, proj, renderer=renderer, physicsClientId=c)
         return np.asarray(rgba, dtype=np.uint8).reshape(height, width, 4)[..., :3]
+
+
+def add_terrain(p, client: int, terrain, offset: np.ndarray | None = None) -> list[int]:
+    """The static bodies of a non-flat `retd3_jax.envs.terrain.Terrain` (moved by `offset` in x, y):
+    its height grid as one `GEOM_HEIGHTFIELD`, its boxes as `GEOM_BOX`es. Returns their body ids."""
+    shift = np.zeros(3) if offset is None else np.array([offset[0], offset[1], 0.0])
+    bodies = []
+    if terrain.heights is not None:
+        h = terrain.heights
+        ny, nx = h.shape
+        # PyBullet splits every cell along its (x0, y1)-(x1, y0) diagonal, MuJoCo along (x0, y0)-(x1, y1):
+        # the grid turned by 90 degrees about z gives the same triangles. Local row a runs along world
+        # y, local column b against world x; PyBullet centres the grid between its lowest and highest point.
+        local = h[:, ::-1].T
+        shape = p.createCollisionShape(p.GEOM_HEIGHTFIELD, meshScale=[terrain.cell, terrain.cell, 1.0],
+                                       heightfieldData=local.reshape(-1).tolist(), numHeightfieldRows=ny,
+                                       numHeightfieldColumns=nx, physicsClientId=client)
+        centre = [terrain.x0 + 0.5 * terrain.cell * (nx - 1), terrain.y0 + 0.5 * terrain.cell * (ny - 1),
+                  0.5 * (h.min() + h.max())]
+        bodies.append(p.createMultiBody(0, shape, basePosition=(np.array(centre) + shift).tolist(),
+                                        baseOrientation=[0.0, 0.0, np.sin(np.pi / 4), np.cos(np.pi / 4)],
+                                        physicsClientId=client))
+    for box in terrain.boxes:
+        shape = p.createCollisionShape(p.GEOM_BOX, halfExtents=box[3:6].tolist(), physicsClientId=client)
+        pitch = float(box[6])
+        bodies.append(p.createMultiBody(0, shape, basePosition=(box[:3] + shift).tolist(),
+                                        baseOrientation=[0.0, np.sin(pitch / 2), 0.0, np.cos(pitch / 2)],
+                                        physicsClientId=client))
+    return bodies
+
+
+def _mjcf_body_names() -> list[str]:
+    import mujoco
+
+    model = mujoco.MjModel.from_xml_path(str(robot.SCENE_XML))
+    return [model.body(i).name for i in range(model.nbody)]
+
+
+def _plain(config: dict[str, Any]) -> dict[str, Any]:
+    return {k: _plain(v) if isinstance(v, dict) else v for k, v in config.items()}
 
 
 def summarize(trace: dict[str, list[float]], dt: float, steps_requested: int) -> dict[str, Any]:
@@ -347,4 +468,5 @@ def zero_actor_params(obs_size: int = robot.OBS_SIZE, action_size: int = robot.A
     return {"params": {"mlp": mlp}}
 
 
-__all__ = ["LaikagoBullet", "METRIC_NAMES", "home_qpos", "run_episode", "summarize", "urdf_path", "zero_actor_params"]
+__all__ = ["LaikagoBullet", "METRIC_NAMES", "add_terrain", "home_qpos", "run_episode", "summarize", "urdf_path",
+           "zero_actor_params"]
