@@ -1,16 +1,18 @@
-"""The default LaikagoWalk's 50-step zero-action rollout, kept in tests/data/flat_rollout.npz.
+"""The default LaikagoWalk's 50-step zero-action rollout, kept in tests/data/flat_rollout_*.npz.
 
-    JAX_PLATFORMS=cpu python tests/flat_reference.py   # rewrites the file
+    JAX_PLATFORMS=cpu python tests/flat_reference.py   # writes the file of this machine's fingerprint
 
 The stored rollout is that of the env at commit f7ab4a5, which had no terrain or perturbation code;
 `tests/test_terrain.py::test_flat_default_rollout_is_bit_identical_to_the_stored_one` replays it with
-the code of the tree and demands equal bits. Bits depend on the XLA build and the CPU's
-instruction set, so the file also records where it was made (`fingerprint`); elsewhere the test
-says so and skips rather than report a false difference.
+the code of the tree and demands equal bits. Bits depend on the MuJoCo and XLA builds and the
+CPU's instruction set, so each file records where it was made (`fingerprint`, also in its name)
+and the test compares with the file of its own fingerprint; where there is none it says so and
+skips rather than report a false difference.
 """
 
 from __future__ import annotations
 
+import hashlib
 import json
 import os
 import platform
@@ -24,12 +26,14 @@ if "xla_backend_optimization_level" not in os.environ.get("XLA_FLAGS", ""):
 
 import numpy as np  # noqa: E402
 
-REFERENCE = Path(__file__).resolve().parent / "data" / "flat_rollout.npz"
+DATA = Path(__file__).resolve().parent / "data"
 NUM_ENVS = 2
 STEPS = 50
 
 
 def fingerprint() -> dict[str, str]:
+    import retd3_jax  # noqa: F401  (sets an XLA flag before JAX starts its backend)
+
     import jax
     import jaxlib
     import mujoco
@@ -46,6 +50,11 @@ def fingerprint() -> dict[str, str]:
         "machine": platform.machine(), "cpu_flags": flags, "xla_flags": os.environ.get("XLA_FLAGS", ""),
         "backend": jax.default_backend(),
     }
+
+
+def reference_path(fp: dict[str, str]) -> Path:
+    digest = hashlib.sha256(json.dumps(fp, sort_keys=True).encode()).hexdigest()[:10]
+    return DATA / f"flat_rollout_mujoco{fp['mujoco']}_{digest}.npz"
 
 
 def rollout(functions=None) -> dict[str, np.ndarray]:
@@ -72,9 +81,11 @@ def rollout(functions=None) -> dict[str, np.ndarray]:
 
 
 def main() -> int:
-    REFERENCE.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(REFERENCE, fingerprint=np.array(json.dumps(fingerprint())), **rollout())
-    print(f"wrote {REFERENCE}")
+    fp = fingerprint()
+    path = reference_path(fp)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(path, fingerprint=np.array(json.dumps(fp)), **rollout())
+    print(f"wrote {path}")
     return 0
 
 

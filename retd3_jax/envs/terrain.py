@@ -272,16 +272,17 @@ def _slope(cfg) -> Terrain:
     return Terrain(kind="slope", floor=False, boxes=boxes, slope_start=start, slope_tan=math.tan(angle))
 
 
-def write_scene(cfg: config_dict.ConfigDict | dict[str, Any], path: str | Path) -> Path:
-    """Save the MJCF scene of a terrain config (heights inline) to open in MuJoCo's viewer."""
+def write_scene(terrain: dict[str, Any], path: str | Path) -> Path:
+    """Save the whole MJCF scene (robot and heights inline, to the 6 digits MJCF prints) of the env's
+    terrain group with the changes `terrain` (validated), to open in MuJoCo's viewer:
+    `python -c "from retd3_jax.envs import terrain; terrain.write_scene({'kind': 'rough'}, 'rough.xml')"`."""
     from retd3_jax import robot
+    from retd3_jax.envs.laikago import resolved_config
 
     spec = mujoco.MjSpec.from_file(str(robot.SCENE_XML))
-    build(cfg).add_to_spec(spec)
+    build(resolved_config({"terrain": dict(terrain)})["terrain"]).add_to_spec(spec)
     spec.compile()
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    # The robot is included by file name: keep the scene beside the model.
-    xml = spec.to_xml()
-    path.write_text(xml)
+    path.write_text(spec.to_xml())
     return path
