@@ -21,7 +21,7 @@ from mujoco import mjx
 
 import flat_reference
 from retd3_jax import policy_file, robot, robustness
-from retd3_jax.envs import laikago, randomize, terrain, wrap_for_training
+from retd3_jax.envs import laikago, terrain, wrap_for_training
 from retd3_jax.pybullet_sim import LaikagoBullet, zero_actor_params
 
 STEPS_CFG = {"terrain": {"kind": "steps", "steps": {"start": 0.1, "depth": (0.3, 0.4)}}}  # front toes on box 1
@@ -266,6 +266,24 @@ def _assert_contacts(observed, heights):
     heights = np.asarray(heights)
     clear = np.abs(heights - robot.TOE_RADIUS - robot.CONTACT_MARGIN) > 1e-5
     np.testing.assert_array_equal(np.asarray(observed)[clear], robot.foot_contacts(heights)[clear])
+
+
+def test_the_moved_rough_terrain_supports_the_toes_in_mjx(randomized, randomized_start):
+    """The perturbed env: toes rest on the hfield where its episode moved it (`terrain.shift`),
+    not where it lies unmoved (0.08 m relief)."""
+    env, _, step = randomized
+    state = randomized_start
+    for _ in range(RANDOM_EPISODE - 2):  # before the first push and the episode's end
+        state = step(state, jnp.zeros((NUM_RANDOM, 12)))
+    assert not np.asarray(state.done).any()
+    data = state.pipeline_state
+    toes = np.asarray(data.xpos[:, env._toe_body_ids])
+    offset = np.asarray(data.userdata[:, env.perturbations.layout["terrain_offset"]])[:, None]
+    gap = _support(toes, env.terrain.height(toes[..., :2], offset), 0.0)
+    # Masses up to 1.2 times, just dropped from the spawn height: a little deeper than on the plane.
+    assert (gap < robot.CONTACT_MARGIN).sum(axis=1).min() >= 2 and gap.min() > -0.02
+    unmoved = _support(toes, env.terrain.height(toes[..., :2]), 0.0)
+    assert np.abs(unmoved).max() > 0.02  # the shift matters on this course
 
 
 @pytest.mark.parametrize("name", ["rough", "steps", "slope"])

@@ -76,13 +76,10 @@ def _pair(cfg, key: str, group: str, low: float, high: float = math.inf, integer
 def validate(config: config_dict.ConfigDict) -> None:
     """Raise ValueError naming the offending `randomize.*`, `obs_noise.*` or `push.*` key."""
     r = config.randomize
-    if not (len(tuple(r.friction)) == 2 and 0 < r.friction[0]):
-        raise ValueError(f"LaikagoWalk config 'randomize.friction' must be a range (low, high) with 0 < low <= high, got {r.friction}")
-    _pair(r, "friction", "randomize", 0.0)
-    for key in ("mass_scale", "kp_scale", "kd_scale", "strength"):
-        _pair(r, key, "randomize", 0.0)
-    if r.mass_scale[0] <= 0:
-        raise ValueError(f"LaikagoWalk config 'randomize.mass_scale' must have low > 0, got {r.mass_scale}")
+    for key in ("friction", "mass_scale", "kp_scale", "kd_scale", "strength"):
+        low, _ = _pair(r, key, "randomize", 0.0)
+        if key in ("friction", "mass_scale") and low <= 0:
+            raise ValueError(f"LaikagoWalk config 'randomize.{key}' must have low > 0, got {r[key]}")
     if not r.com_offset >= 0:
         raise ValueError(f"LaikagoWalk config 'randomize.com_offset' must be >= 0, got {r.com_offset}")
     _pair(r, "action_delay", "randomize", 0, MAX_DELAY, integer=True)
