@@ -100,7 +100,17 @@ def resolved_config(base: dict[str, Any] | None = None, **overrides: Any) -> dic
     return json.loads(_built_config(None, base or {}, overrides).to_json())
 
 
+def _check_finite(config: config_dict.ConfigDict, prefix: str = "") -> None:
+    """Every number finite: NaN passes the range checks of `_validate`."""
+    for key, value in config.items():
+        if isinstance(value, config_dict.ConfigDict):
+            _check_finite(value, f"{prefix}{key}.")
+        elif any(isinstance(v, float) and not np.isfinite(v) for v in np.ravel(np.asarray(value, dtype=object))):
+            raise ValueError(f"LaikagoWalk config '{prefix}{key}' must be finite, got {value}")
+
+
 def _validate(config: config_dict.ConfigDict) -> None:
+    _check_finite(config)
     positive = {
         "sim_dt": config.sim_dt,
         "n_substeps": config.n_substeps,
