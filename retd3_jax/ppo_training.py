@@ -38,28 +38,20 @@ from flax import struct
 from retd3_jax.agents import ppo
 from retd3_jax.agents.ppo import PPOAgent, PPOConfig, Rollout
 from retd3_jax.envs.wrappers import terminated
-from retd3_jax.training import _sizes, over_seeds
+from retd3_jax.training import obs_action_sizes, over_seeds
 
 UPDATE_METRICS = ("critic_loss", "actor_loss", "q_mean", "target_mean", "entropy", "approx_kl", "clip_fraction")
 
 
 @dataclasses.dataclass(frozen=True)
 class PPOTrainConfig:
+    """The jitted loop's static settings. A run builds them with `retd3_jax.config.ppo_config` from
+    its checked config (num_envs * unroll_length must split into num_minibatches); built directly,
+    their values are the caller's to check."""
+
     ppo: PPOConfig = dataclasses.field(default_factory=PPOConfig)
     num_envs: int = 256
     iterations_per_chunk: int = 1  # PPO iterations (rollout + update) per train_chunk call
-
-    def __post_init__(self):
-        for name in ("num_envs", "iterations_per_chunk"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        samples = self.num_envs * self.ppo.unroll_length
-        if samples % self.ppo.num_minibatches:
-            raise ValueError(
-                f"num_envs * unroll_length = {self.num_envs} * {self.ppo.unroll_length} = {samples} samples per "
-                f"rollout do not split into num_minibatches = {self.ppo.num_minibatches} equal minibatches"
-            )
 
     @property
     def steps_per_chunk(self) -> int:
@@ -82,7 +74,7 @@ class PPOTrainState:
 
 def make_pure_ppo_fns(env: Env, config: PPOTrainConfig) -> tuple[Callable, Callable]:
     """Un-jitted single-seed `init(key)` and `train_chunk(train_state)`, for composing with vmap / jit."""
-    obs_dim, act_dim = _sizes(env)
+    obs_dim, act_dim = obs_action_sizes(env)
     pcfg = config.ppo
     T, B = pcfg.unroll_length, config.num_envs
 

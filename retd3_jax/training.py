@@ -57,6 +57,9 @@ from retd3_jax.envs.wrappers import terminated
 
 @dataclasses.dataclass(frozen=True)
 class TrainConfig:
+    """The jitted loop's static settings. A run builds them with `retd3_jax.config.train_config`
+    from its checked config; built directly, their values are the caller's to check."""
+
     agent: AgentConfig = dataclasses.field(default_factory=AgentConfig)
     num_envs: int = 256
     # Env transitions (summed over all envs) taken with uniform random actions;
@@ -69,17 +72,6 @@ class TrainConfig:
     # with CONCURRENT_GRAPHS runs them at once on a GPU.
     overlap_learning: bool = False
 
-    def __post_init__(self):
-        for name in ("num_envs", "updates_per_step", "steps_per_chunk"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"{name} must be >= 1, got {getattr(self, name)}")
-        if self.learning_starts < 0:
-            raise ValueError(f"learning_starts must be >= 0, got {self.learning_starts}")
-        if self.num_envs > self.agent.buffer_capacity:
-            raise ValueError(f"num_envs {self.num_envs} exceeds buffer_capacity {self.agent.buffer_capacity}")
-        if self.overlap_learning and self.updates_per_step % self.agent.policy_delay:
-            raise ValueError(f"overlap_learning needs updates_per_step ({self.updates_per_step}) to be a multiple "
-                             f"of policy_delay ({self.agent.policy_delay})")
 
 
 @struct.dataclass
@@ -107,7 +99,8 @@ LEARN_SUMS = ("updates", *UPDATE_SUMS)
 DEVICE_AXIS = "devices"
 
 
-def _sizes(env: Env) -> tuple[int, int]:
+def obs_action_sizes(env: Env) -> tuple[int, int]:
+    """(observation size, action size) of an env with a flat observation vector."""
     obs_size = env.observation_size
     try:
         return operator.index(obs_size), operator.index(env.action_size)
@@ -121,7 +114,7 @@ def make_pure_train_fns(env: Env, config: TrainConfig) -> tuple[Callable, Callab
 
 
 def _make_init(env: Env, config: TrainConfig) -> Callable[[jax.Array], TrainState]:
-    obs_dim, act_dim = _sizes(env)
+    obs_dim, act_dim = obs_action_sizes(env)
     acfg = config.agent
 
     def init(key: jax.Array) -> TrainState:
@@ -184,7 +177,7 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
 
     def learn_beside_env(agent: AgentState, buffer: ReplayBuffer, key: jax.Array):
         # Batches are sampled inside the loop, a group's at its start, instead of all being gathered
-        # first: beside the env step that measured 1.06 times as fast (session 35, one H100).
+        # first: beside the env step that measured 1.06 times as fast on one H100.
         agent, sums = update_many_sampling(agent, lambda k: replay.sample(buffer, k, local_batch),
                                            config.updates_per_step, key, axis_name)
         return agent, dict(sums, updates=jnp.float32(config.updates_per_step))

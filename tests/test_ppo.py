@@ -332,13 +332,7 @@ def test_bad_ppo_config_raises(kwargs):
         PPOConfig(**kwargs)
 
 
-def test_bad_train_config_raises(monkeypatch):
-    with pytest.raises(ValueError, match="num_envs"):
-        PPOTrainConfig(num_envs=0)
-    with pytest.raises(ValueError, match="iterations_per_chunk"):
-        PPOTrainConfig(iterations_per_chunk=0)
-    with pytest.raises(ValueError, match="minibatches"):
-        PPOTrainConfig(ppo=PPOConfig(unroll_length=5, num_minibatches=8), num_envs=3)
+def test_ppo_refuses_several_devices(monkeypatch):
     monkeypatch.setattr(jax, "device_count", lambda: 2)
     with pytest.raises(ValueError, match="single-device"):
         make_ppo_multi_seed(POINT_MASS, TOY_CONFIG)

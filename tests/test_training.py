@@ -9,12 +9,11 @@ from toy_envs import TOY_NUM_CHUNKS as NUM_CHUNKS
 from toy_envs import TOY_NUM_EVAL as NUM_EVAL
 from toy_envs import count_primitive, primitive_eqns, toy_point_mass, toy_train_config
 
-from retd3_jax.agents import AgentConfig, replay
+from retd3_jax.agents import replay
 from retd3_jax.agents.off_policy import update_many_sampling
 from retd3_jax.evaluation import evaluate, make_evaluate, make_multi_seed_evaluate
 from retd3_jax.training import (
     CONCURRENT_GRAPHS,
-    TrainConfig,
     make_multi_seed,
     make_pure_train_fns,
     make_train_fns,
@@ -295,14 +294,3 @@ def test_evaluate_traces_are_deterministic_and_consistent(run):
     np.testing.assert_array_equal(evaluate(BASE_ENV, actor, key, NUM_EVAL, EPISODE_LENGTH).returns, res.returns)
     other = evaluate(POINT_MASS, actor, jax.random.PRNGKey(8), NUM_EVAL, EPISODE_LENGTH)
     assert not np.allclose(other.returns, res.returns)
-
-
-def test_train_config_validation():
-    with pytest.raises(ValueError):
-        TrainConfig(num_envs=0)
-    with pytest.raises(ValueError):
-        TrainConfig(agent=AgentConfig(buffer_capacity=256), num_envs=512)
-    with pytest.raises(ValueError):
-        TrainConfig(learning_starts=-1)
-    with pytest.raises(ValueError):
-        TrainConfig(agent=AgentConfig(buffer_capacity=256, batch_size=512))
