@@ -22,13 +22,13 @@ import time
 import jax
 
 from bench.common import write_json
-from retd3_jax import envs, runner
+from retd3_jax import config, envs, evaluation, runner
 
 
 def measure(overrides: dict, lower_only: bool = False) -> dict:
-    cfg = runner.resolve_config(dict(overrides, progress=False))
+    cfg = config.resolve_config(dict(overrides, progress=False))
     init, chunk, _, evaluate = runner.make_functions(cfg, envs.make("LaikagoWalk", **cfg["env"]))
-    keys, eval_keys = runner.seed_keys(cfg["seeds"])
+    keys, eval_keys = evaluation.seed_keys(cfg["seeds"])
     shapes = jax.eval_shape(init, keys)
     lowered, result = {}, {}
     for name, fn, args in (("init", init, (keys,)), ("train_chunk", chunk, (shapes,)),
@@ -104,7 +104,7 @@ def main(argv: list[str] | None = None) -> dict:
                      buffer_size=args.buffer_size, steps_per_chunk=args.steps_per_chunk)
     result = measure(overrides, args.lower_only)
     if args.program_sizes:
-        result.update(physics_sizes(runner.resolve_config(dict(overrides, progress=False))))
+        result.update(physics_sizes(config.resolve_config(dict(overrides, progress=False))))
     for name in ("init", "train_chunk", "evaluate"):
         line = f"{name:<12} lower {result[f'{name}_lower_s']:6.1f} s"
         if not args.lower_only:

@@ -29,7 +29,7 @@ from pathlib import Path
 import jax
 
 from bench.common import write_json
-from retd3_jax import envs, runner
+from retd3_jax import config, envs, evaluation, launch, runner
 
 # Innermost first: a kernel of critic_update also carries "learn" in its name stack.
 PHASES = ("critic_update", "actor_update", "replay_sample", "learn", "env_step", "replay_insert", "act", "metrics")
@@ -217,11 +217,11 @@ def main(argv: list[str] | None = None) -> dict:
         overrides["buffer_size"] = args.buffer_size
     if args.steps_per_chunk:
         overrides["steps_per_chunk"] = args.steps_per_chunk
-    cfg = runner.resolve_config(overrides)
+    cfg = config.resolve_config(overrides)
     init, chunk, per_chunk, _ = runner.make_functions(cfg, envs.make("LaikagoWalk", **cfg["env"]))
-    keys, _ = runner.seed_keys(cfg["seeds"])
+    keys, _ = evaluation.seed_keys(cfg["seeds"])
     ts = init(keys)
-    compiled = chunk.lower(ts).compile(runner.chunk_compiler_options(None))
+    compiled = chunk.lower(ts).compile(launch.chunk_compiler_options(None))
     op_names = hlo_op_names(compiled.as_text())
     chunks_before = 1 + -(-max(cfg["learning_starts"], cfg["batch_size"]) // per_chunk)
     for _ in range(chunks_before):  # warm up, and fill the buffer until every step learns

@@ -30,7 +30,7 @@ def single(args) -> dict:
     import numpy as np
 
     sys.path.insert(0, str(ROOT))
-    from retd3_jax import runner
+    from retd3_jax import config, runner
 
     overrides = dict(algo=args.algo, num_envs=args.num_envs[0], total_steps=args.total_steps, seeds=args.seeds, progress=False,
                      eval_every=args.eval_every, checkpoint_every=10 * args.total_steps, eval_episodes=args.eval_episodes)
@@ -48,7 +48,7 @@ def single(args) -> dict:
         overrides["updates_per_step"] = args.updates_per_step
     if args.overlap_learning:
         overrides["overlap_learning"] = True
-    cfg = runner.resolve_config(overrides)
+    cfg = config.resolve_config(overrides)
     run_dir = Path(tempfile.mkdtemp()) / "run"
     start = time.time()
     summary = runner.run(cfg, run_dir, fast_compile=args.fast_compile)

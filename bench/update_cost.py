@@ -52,14 +52,14 @@ def random_batches(key: jax.Array, updates: int, batch_size: int) -> dict:
 def ours(algo: str, n_critics: int | None, batch_size: int, hidden: tuple[int, ...], auto_alpha: bool = False,
          per_update_cond: bool = False, unroll: int = 1, predraw: bool = True, unroll_critics: bool = False):
     """(state, run) with run(state, batches) -> state after all the updates, as training does."""
-    from retd3_jax import runner
+    from retd3_jax import config
     from retd3_jax.agents import off_policy
     from retd3_jax.agents.replay import Transition
 
     # the agent train.py would build: the parallel preset's learning rates, policy delay per algorithm
-    cfg = runner.resolve_config(dict(algo=algo, n_critics=n_critics if algo == "retd3" else None,
+    cfg = config.resolve_config(dict(algo=algo, n_critics=n_critics if algo == "retd3" else None,
                                      batch_size=batch_size, hidden=list(hidden), auto_alpha=auto_alpha))
-    state = off_policy.init_agent(jax.random.PRNGKey(0), OBS_DIM, ACT_DIM, runner.train_config(cfg).agent)
+    state = off_policy.init_agent(jax.random.PRNGKey(0), OBS_DIM, ACT_DIM, config.train_config(cfg).agent)
 
     def run(state, batches):
         if per_update_cond:  # how training ran them before update_many: a lax.cond in every update

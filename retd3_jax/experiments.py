@@ -34,7 +34,7 @@ DEFAULT_SEEDS = (0, 1, 2)
 ENSEMBLE_ALGOS = ("retd3",)  # algorithms whose critic count --n-critics sets (the others fix their own)
 # Keys a finished or cut-off run may differ in from the experiment's config and still be reused.
 REUSABLE_DIFFERENCES = ("progress",)
-# runner.defaults() keys that are not plain pass-through flags here.
+# config.defaults() keys that are not plain pass-through flags here.
 OWN_FLAGS = ("algo", "n_critics")
 
 
@@ -84,12 +84,12 @@ def _flag(key: str) -> str:
 
 
 def add_training_flags(p: argparse.ArgumentParser) -> None:
-    """One flag per key of `runner.defaults()` (so new training options pass through unchanged),
+    """One flag per key of `config.defaults()` (so new training options pass through unchanged),
     typed after its default; unset flags keep the runner's defaults."""
-    from retd3_jax import envs, runner
+    from retd3_jax import config, envs
 
     g = p.add_argument_group("training (passed to every run; see train.py --help)")
-    for key, default in runner.defaults().items():
+    for key, default in config.defaults().items():
         if key in OWN_FLAGS:
             continue
         shown = "derived from the preset and --num-envs" if default is None else repr(default)
@@ -106,7 +106,7 @@ def add_training_flags(p: argparse.ArgumentParser) -> None:
         elif isinstance(default, list):
             kw.update(type=_integer if all(isinstance(v, int) for v in default) else _scalar, nargs="+")
         elif key == "preset":
-            kw.update(choices=list(runner.PRESETS))
+            kw.update(choices=list(config.PRESETS))
         elif key == "start_states":
             kw.update(choices=list(envs.START_STATES))
         elif isinstance(default, int):
@@ -209,9 +209,9 @@ def run_name(cfg: dict[str, Any]) -> str:
 
 
 def common_overrides(args: argparse.Namespace) -> dict[str, Any]:
-    from retd3_jax import runner
+    from retd3_jax import config
 
-    out = {k: getattr(args, k) for k in runner.defaults() if k not in OWN_FLAGS and getattr(args, k, None) is not None}
+    out = {k: getattr(args, k) for k in config.defaults() if k not in OWN_FLAGS and getattr(args, k, None) is not None}
     out.setdefault("seeds", list(DEFAULT_SEEDS))
     out.setdefault("snapshots", True)
     return out
@@ -219,7 +219,7 @@ def common_overrides(args: argparse.Namespace) -> dict[str, Any]:
 
 def plan(args: argparse.Namespace) -> list[tuple[str, dict[str, Any]]]:
     """[(run name, resolved config)], every config resolved (and so validated) before any training."""
-    from retd3_jax import runner
+    from retd3_jax import config
 
     base = common_overrides(args)
     per_algo = args.algo_config or {}
@@ -243,7 +243,7 @@ def plan(args: argparse.Namespace) -> list[tuple[str, dict[str, Any]]]:
             raise ExperimentError(f"--algo-config {algo}: expected a JSON object, got {extra!r}")
         o.update(extra)
         try:
-            cfg = runner.resolve_config(o)
+            cfg = config.resolve_config(o)
         except (ValueError, KeyError, TypeError) as e:
             raise ExperimentError(f"{algo}: {e.args[0] if isinstance(e, KeyError) else e}") from e
         name = run_name(cfg)
@@ -256,9 +256,9 @@ def plan(args: argparse.Namespace) -> list[tuple[str, dict[str, Any]]]:
 def _differences(saved: dict[str, Any], cfg: dict[str, Any]) -> list[str]:
     """Config entries in which a run directory differs from the experiment; an option newer than
     the saved run counts as equal while the experiment leaves it at the runner's default."""
-    from retd3_jax import envs, runner
+    from retd3_jax import config, envs, rundir
 
-    defaults = runner.defaults()
+    defaults = config.defaults()
     keys = (set(saved) | set(cfg)) - set(REUSABLE_DIFFERENCES) - {"env"}
     out = [f"{_flag(k)}: directory has {saved.get(k)!r}, experiment asks for {cfg.get(k)!r}"
            for k in sorted(keys)
@@ -270,18 +270,18 @@ def _differences(saved: dict[str, Any], cfg: dict[str, Any]) -> list[str]:
     except (KeyError, TypeError, ValueError) as e:
         return out + [f"--env-config: the directory's env config is no longer valid ({e})"]
     asked_env = envs.resolved_config(**cfg.get("env", {}))
-    return out + [f"--env-config: directory has {d}" for d in runner.leaf_differences(saved_env, asked_env)]
+    return out + [f"--env-config: directory has {d}" for d in rundir.leaf_differences(saved_env, asked_env)]
 
 
 def run_state(run_dir: Path, cfg: dict[str, Any]) -> str:
     """'new', 'done' (summary.json), 'resume' (cut off after a checkpoint) or 'restart' (cut off
     before one); ExperimentError if the directory holds a run of another config."""
-    from retd3_jax import runner
+    from retd3_jax import rundir
 
-    config = run_dir / runner.CONFIG_FILE
+    config = run_dir / rundir.CONFIG_FILE
     if not config.is_file():
         if run_dir.exists() and any(run_dir.iterdir()):
-            raise ExperimentError(f"{run_dir} exists but holds no {runner.CONFIG_FILE}; move it out of --out")
+            raise ExperimentError(f"{run_dir} exists but holds no {rundir.CONFIG_FILE}; move it out of --out")
         return "new"
     try:
         saved = json.loads(config.read_text())
@@ -294,7 +294,7 @@ def run_state(run_dir: Path, cfg: dict[str, Any]) -> str:
             + "\n  ".join(diffs))
     if (run_dir / "summary.json").is_file():
         return "done"
-    checkpoints = runner.Checkpoints(run_dir / "checkpoints", bool(saved.get("save_buffer")))
+    checkpoints = rundir.Checkpoints(run_dir / "checkpoints", bool(saved.get("save_buffer")))
     try:
         latest = checkpoints.latest_step()
     finally:
@@ -304,7 +304,7 @@ def run_state(run_dir: Path, cfg: dict[str, Any]) -> str:
 
 def train_all(planned: Sequence[tuple[str, dict[str, Any]]], out: Path, dry_run: bool = False) -> tuple[list[Path], bool]:
     """Train (or skip, or continue) every planned run; (run dirs, stopped early by a signal)."""
-    from retd3_jax import runner
+    from retd3_jax import rundir, runner
 
     states = [(name, cfg, run_state(out / name, cfg)) for name, cfg in planned]  # refuse before training
     words = {"new": "train", "done": "skip (finished: summary.json)", "resume": "resume from its last checkpoint",
@@ -323,7 +323,7 @@ def train_all(planned: Sequence[tuple[str, dict[str, Any]]], out: Path, dry_run:
         if state == "restart":
             shutil.rmtree(run_dir)
         if state == "resume":
-            summary = runner.run(runner.load_run_config(run_dir, cfg), run_dir, resume=True)
+            summary = runner.run(rundir.load_run_config(run_dir, cfg), run_dir, resume=True)
         else:
             summary = runner.run(cfg, run_dir)
         if summary.get("stopped"):
@@ -352,7 +352,7 @@ def draw(run_dirs: Sequence[Path], out: Path, mode: str, args: argparse.Namespac
 
 def main(argv: list[str] | None = None) -> int:
     args = parser().parse_args(argv)
-    from retd3_jax import runner
+    from retd3_jax import rundir
 
     try:
         if args.command == "curves":
@@ -381,7 +381,7 @@ def main(argv: list[str] | None = None) -> int:
         if args.plot and not args.dry_run:
             draw(run_dirs, args.out / "figures" / args.command, args.command, args)
         return 0
-    except (ExperimentError, runner.RunError, FileNotFoundError, ValueError) as e:
+    except (ExperimentError, rundir.RunError, FileNotFoundError, ValueError) as e:
         print(f"experiments: error: {e}", file=sys.stderr)
         return 2
 

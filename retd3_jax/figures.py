@@ -1,6 +1,6 @@
 """Figures and tables of an experiment, drawn from its run directories alone.
 
-A run directory (`retd3_jax.runner`) holds config.json, metrics.csv, final_eval.npz, summary.json,
+A run directory (`retd3_jax.rundir`) holds config.json, metrics.csv, final_eval.npz, summary.json,
 policy files and, if trained with snapshots, snapshots/. Everything here reads only those files,
 so results trained elsewhere (a GPU machine) are re-drawn by copying the directories back and
 running `python -m retd3_jax.experiments plot --runs DIR...`. docs/experiments.md lists the

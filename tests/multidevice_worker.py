@@ -86,7 +86,7 @@ def training(out: dict) -> None:
     out["first_seed_leaf"] = np.asarray(jax.tree.map(lambda x: np.asarray(x)[0], ts.agent.actor_params)["params"]["mlp"]["out"]["bias"])
 
     # Save and restore with the runner's orbax checkpoints, then go on training from the copy.
-    from retd3_jax.runner import Checkpoints
+    from retd3_jax.rundir import Checkpoints
 
     with tempfile.TemporaryDirectory() as tmp:
         ckpt = Checkpoints(Path(tmp) / "checkpoints", save_buffer=True)

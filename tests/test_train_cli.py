@@ -17,7 +17,7 @@ import numpy as np
 import pytest
 
 import train
-from retd3_jax import envs, policy_file, runner
+from retd3_jax import config, envs, evaluation, launch, policy_file, rundir, runner
 
 ROOT = Path(__file__).resolve().parent.parent
 # Small enough for a CPU: 8 envs, tiny networks, 100-step episodes.
@@ -52,6 +52,18 @@ SMALL = [
         (["--start-states", "random"], "--start-states"),
         (["--algo", "ppo", "--overlap-learning"], "--overlap-learning"),
         (["--overlap-learning", "--updates-per-step", "3"], "--policy-delay"),
+        (["--learning-starts", "-1"], "--learning-starts"),
+        (["--eval-episodes", "0"], "--eval-episodes"),
+        (["--hidden", "32", "0"], "--hidden"),
+        (["--seeds", "1", "1"], "--seeds"),
+        (["--num-envs", "2.5"], "--num-envs"),
+        # Non-finite numbers, which pass a `< 0` check, are refused wherever they enter.
+        (["--actor-lr", "nan"], "--actor-lr"),
+        (["--tau", "nan"], "--tau"),
+        (["--exploration-noise", "inf"], "--exploration-noise"),
+        (["--ppo-gae-lambda", "nan"], "--ppo-gae-lambda"),
+        (["--env-config", '{"action_scale": NaN}'], "'action_scale' must be finite"),
+        (["--env-config", '{"reward": {"velocity_cap": Infinity}}'], "'reward.velocity_cap' must be finite"),
     ],
 )
 def test_bad_flags_are_refused_naming_the_flag(argv, message, capsys, tmp_path):
@@ -64,34 +76,63 @@ def test_bad_flags_are_refused_naming_the_flag(argv, message, capsys, tmp_path):
     assert not any(tmp_path.iterdir())  # nothing was started
 
 
+def test_the_flags_are_the_config_fields():
+    # train.py's flags are built from RunConfig's fields: one each, with its help, none besides
+    # the process's own.
+    p = train.parser()
+    dests = {a.dest for a in p._actions if a.dest != "help"}
+    assert dests == set(config.FIELDS) | set(train.PROCESS_FLAGS)
+    for action in p._actions:
+        if action.dest in config.FIELDS:
+            assert action.default is None and action.help == config.FIELDS[action.dest].metadata["help"].replace("%", "%%")
+            assert config.flag(action.dest) in action.option_strings
+    assert p.parse_args(["--num-envs", "1e3", "--seeds", "0", "1"]).num_envs == 1000
+    args = vars(p.parse_args([]))
+    assert config.resolve_config({k: v for k, v in args.items() if k not in train.PROCESS_FLAGS}) == config.resolve_config({})
+
+
+def test_every_number_of_a_saved_config_is_checked_naming_its_flag():
+    good = config.resolve_config({})
+    config.validate(good)
+    for key, bad in (("critic_lr", float("nan")), ("gamma", float("inf")), ("num_envs", True), ("total_steps", 2.0),
+                     ("seeds", []), ("start_states", "random"), ("progress", "yes")):
+        with pytest.raises(ValueError, match=config.flag(key)):
+            config.validate(dict(good, **{key: bad}))
+    with pytest.raises(ValueError, match="unknown config keys"):
+        config.validate(dict(good, learning_rate=1e-3))
+    # make() refuses what --env-config refuses.
+    with pytest.raises(ValueError, match="'action_scale' must be finite"):
+        envs.make("LaikagoWalk", action_scale=float("nan"))
+
+
 def test_int32_guard_counts_ppo_chunks_as_whole_rollouts():
     # A PPO chunk is whole rollouts (here 1e9 transitions), so a run may overshoot by that much.
     ppo = {"algo": "ppo", "num_envs": 100_000, "ppo_unroll_length": 10_000}
-    runner.resolve_config({**ppo, "total_steps": 1_000_000_000})  # 1e9 + one 1e9 chunk fits in int32
+    config.resolve_config({**ppo, "total_steps": 1_000_000_000})  # 1e9 + one 1e9 chunk fits in int32
     with pytest.raises(ValueError, match="--total-steps"):
-        runner.resolve_config({**ppo, "total_steps": 1_200_000_000})
+        config.resolve_config({**ppo, "total_steps": 1_200_000_000})
 
 
 def test_presets_resolve_to_documented_sizes():
-    paper = runner.resolve_config({"preset": "paper"})
+    paper = config.resolve_config({"preset": "paper"})
     assert (paper["num_envs"], paper["batch_size"], paper["updates_per_step"]) == (1, 256, 1)
     assert (paper["critic_lr"], paper["actor_lr"], paper["gamma"], paper["tau"]) == (3e-3, 3e-4, 0.99, 0.005)
     assert (paper["n_critics"], paper["buffer_size"], paper["total_steps"]) == (4, 1_000_000, 1_000_000)
     # Table 3's one gradient update per env step holds at any --num-envs, unless given otherwise.
-    wide = runner.resolve_config({"preset": "paper", "num_envs": 1024})
+    wide = config.resolve_config({"preset": "paper", "num_envs": 1024})
     assert (wide["num_envs"], wide["batch_size"], wide["updates_per_step"]) == (1024, 256, 1024)
-    assert runner.resolve_config({"preset": "paper", "num_envs": 1024, "updates_per_step": 8})["updates_per_step"] == 8
-    big = runner.resolve_config({"num_envs": 4096})
+    assert config.resolve_config({"preset": "paper", "num_envs": 1024, "updates_per_step": 8})["updates_per_step"] == 8
+    big = config.resolve_config({"num_envs": 4096})
     assert big["batch_size"] == 4096
     # The parallel preset keeps gradient samples per collected transition at REPLAY_RATIO.
-    assert big["batch_size"] * big["updates_per_step"] == runner.REPLAY_RATIO * 4096
-    assert runner.resolve_config({"algo": "td3"})["n_critics"] == 2
+    assert big["batch_size"] * big["updates_per_step"] == config.REPLAY_RATIO * 4096
+    assert config.resolve_config({"algo": "td3"})["n_critics"] == 2
     # The parallel preset's learning defaults (docs/training.md has the H100 runs behind them).
-    default = runner.resolve_config({})
+    default = config.resolve_config({})
     assert (default["critic_lr"], default["total_steps"]) == (3e-4, 5_000_000)
     assert default["eval_every"] == 500_000 and default["checkpoint_every"] == 500_000
     assert paper["eval_every"] == 100_000 and paper["checkpoint_every"] == 100_000
-    sac, ddpg = runner.resolve_config({"algo": "sac"}), runner.resolve_config({"algo": "ddpg"})
+    sac, ddpg = config.resolve_config({"algo": "sac"}), config.resolve_config({"algo": "ddpg"})
     assert (sac["n_critics"], sac["policy_delay"], sac["alpha"]) == (2, 1, 0.2)
     assert (ddpg["n_critics"], ddpg["policy_delay"]) == (1, 1)
     # Shared hyperparameters are equal across algorithms unless the algorithm defines them.
@@ -137,7 +178,7 @@ def test_a_run_writes_every_artefact(finished_run):
         assert p["time_to_walk_env_steps"] is None and p["time_to_walk_s"] is None
     assert summary["walking_seeds"] == 0 and summary["time_to_walk_env_steps"] is None
     assert summary["eval_episodes"] == 1
-    assert "walking (>= 90 % of 1 episodes): 0 of 2 seeds; none reached it" in runner.format_summary(summary)
+    assert "walking (>= 90 % of 1 episodes): 0 of 2 seeds; none reached it" in rundir.format_summary(summary)
     # The final evaluation is the loop's last one (same params, same keys), and the summary says
     # where the process's wall clock went.
     last = {int(r["seed"]): r for r in rows if r["eval_return"] and int(r["env_steps"]) == summary["env_steps"]}
@@ -200,8 +241,8 @@ def test_every_baseline_trains_end_to_end_through_train_py(algo, columns, tmp_pa
     assert ("(--fast-compile)" in capsys.readouterr().out) == bool(fast)
     # init, the training chunk (always with concurrent CUDA graphs) and the evaluation; with
     # --fast-compile only the chunk keeps autotuning
-    chunk_options = {**(runner.FAST_COMPILE_OPTIONS if fast else {}), **runner.CONCURRENT_GRAPHS}
-    expected = [chunk_options] + 2 * [runner.FAST_COMPILE_SIDE_OPTIONS if fast else None]
+    chunk_options = launch.chunk_compiler_options(launch.FAST_COMPILE_OPTIONS if fast else None)
+    expected = [chunk_options] + 2 * [launch.FAST_COMPILE_SIDE_OPTIONS if fast else None]
     assert sorted(map(str, options_used)) == sorted(map(str, expected))
     run = tmp_path / algo
     with (run / "metrics.csv").open() as f:
@@ -218,8 +259,8 @@ def test_every_baseline_trains_end_to_end_through_train_py(algo, columns, tmp_pa
 
 
 def test_a_seed_trains_and_evaluates_alike_whatever_seeds_run_beside_it():
-    init_both, eval_both = runner.seed_keys([0, 1])
-    init_alone, eval_alone = runner.seed_keys([1])
+    init_both, eval_both = evaluation.seed_keys([0, 1])
+    init_alone, eval_alone = evaluation.seed_keys([1])
     np.testing.assert_array_equal(init_both[1], init_alone[0])
     np.testing.assert_array_equal(eval_both[1], eval_alone[0])
     assert not np.array_equal(eval_both[0], eval_both[1])
@@ -272,21 +313,21 @@ def test_learning_sweep_tabulates_the_runs_evaluations(finished_run, tmp_path):
 
 def test_overlap_learning_is_a_setting_a_resume_may_change(finished_run):
     assert json.loads((finished_run / "config.json").read_text())["overlap_learning"] is False
-    assert runner.load_run_config(finished_run, {"overlap_learning": None})["overlap_learning"] is False
-    assert runner.load_run_config(finished_run, {"overlap_learning": True})["overlap_learning"] is True
+    assert rundir.load_run_config(finished_run, {"overlap_learning": None})["overlap_learning"] is False
+    assert rundir.load_run_config(finished_run, {"overlap_learning": True})["overlap_learning"] is True
     assert train.parser().parse_args(["--no-overlap-learning"]).overlap_learning is False
     assert train.parser().parse_args([]).overlap_learning is None  # the saved or default setting
-    with pytest.raises(runner.RunError, match="--num-envs"):
-        runner.load_run_config(finished_run, {"num_envs": 16})
+    with pytest.raises(rundir.RunError, match="--num-envs"):
+        rundir.load_run_config(finished_run, {"num_envs": 16})
 
 
 def test_an_existing_run_is_not_overwritten(finished_run, capsys):
-    with pytest.raises(runner.RunError, match="already holds a run"):
-        runner.run(runner.resolve_config({}), finished_run)
+    with pytest.raises(rundir.RunError, match="already holds a run"):
+        runner.run(config.resolve_config({}), finished_run)
 
 
 def test_a_run_keeps_its_whole_env_config_when_env_defaults_change(tmp_path, monkeypatch):
-    cfg = runner.resolve_config({"env": {"episode_length": 100}})
+    cfg = config.resolve_config({"env": {"episode_length": 100}})
     assert cfg["env"] == envs.resolved_config(episode_length=100)
     assert cfg["env"]["action_scale"] == envs.default_config().action_scale  # stored, not just the override
     run = tmp_path / "r"
@@ -305,31 +346,31 @@ def test_a_run_keeps_its_whole_env_config_when_env_defaults_change(tmp_path, mon
         return c
 
     monkeypatch.setattr(laikago, "default_config", newer_defaults)
-    resumed = runner.load_run_config(run, {})
+    resumed = rundir.load_run_config(run, {})
     assert resumed["env"]["action_scale"] == cfg["env"]["action_scale"] != 0.3
-    assert runner.load_run_config(tmp_path / "old", {})["env"]["action_scale"] == 0.3  # it only ever had overrides
+    assert rundir.load_run_config(tmp_path / "old", {})["env"]["action_scale"] == 0.3  # it only ever had overrides
     # The same --env-config again is no conflict; another one is.
-    assert runner.load_run_config(run, {"env": {"episode_length": 100}})["env"] == cfg["env"]
-    with pytest.raises(runner.RunError, match="--env-config"):
-        runner.load_run_config(run, {"env": {"episode_length": 50}})
+    assert rundir.load_run_config(run, {"env": {"episode_length": 100}})["env"] == cfg["env"]
+    with pytest.raises(rundir.RunError, match="--env-config"):
+        rundir.load_run_config(run, {"env": {"episode_length": 50}})
 
 
 def test_start_states_are_a_run_setting_that_resume_keeps(tmp_path):
-    assert runner.resolve_config({})["start_states"] == "fixed"
+    assert config.resolve_config({})["start_states"] == "fixed"
     with pytest.raises(ValueError, match="--start-states"):
-        runner.resolve_config({"start_states": "random"})
-    cfg = runner.resolve_config({"start_states": "fresh"})
+        config.resolve_config({"start_states": "random"})
+    cfg = config.resolve_config({"start_states": "fresh"})
     run = tmp_path / "r"
     run.mkdir()
     (run / "config.json").write_text(json.dumps(cfg))
-    assert runner.load_run_config(run, {})["start_states"] == "fresh"
-    with pytest.raises(runner.RunError, match="--start-states: run has 'fresh', asked for 'fixed'"):
-        runner.load_run_config(run, {"start_states": "fixed"})
+    assert rundir.load_run_config(run, {})["start_states"] == "fresh"
+    with pytest.raises(rundir.RunError, match="--start-states: run has 'fresh', asked for 'fixed'"):
+        rundir.load_run_config(run, {"start_states": "fixed"})
     # Runs saved before the setting existed resume with fixed starts, as nearly all of them trained ...
     (run / "config.json").write_text(json.dumps({k: v for k, v in cfg.items() if k != "start_states"}))
-    assert runner.load_run_config(run, {})["start_states"] == "fixed"
-    # ... or fresh, as the checkpoints of those saved on 2026-12-20 need.
-    assert runner.load_run_config(run, {"start_states": "fresh"})["start_states"] == "fresh"
+    assert rundir.load_run_config(run, {})["start_states"] == "fixed"
+    # ... or fresh, as the checkpoints of a run that trained so need.
+    assert rundir.load_run_config(run, {"start_states": "fresh"})["start_states"] == "fresh"
 
 
 def _checkpoint_steps(run: Path) -> list[int]:
@@ -371,16 +412,16 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path):
 def test_a_crash_in_the_loop_saves_the_state_closes_everything_and_resumes(tmp_path, monkeypatch, capsys):
     run = tmp_path / "c"
     closed = []
-    real_add, real_ckpt_close, real_log_close = runner.MetricsLog.add, runner.Checkpoints.close, runner.MetricsLog.close
+    real_add, real_ckpt_close, real_log_close = rundir.MetricsLog.add, rundir.Checkpoints.close, rundir.MetricsLog.close
 
     def add_then_fail(self, env_steps, *args):
         if env_steps == 3 * 128:  # the third chunk's report: say the disk filled up
             raise OSError("No space left on device")
         return real_add(self, env_steps, *args)
 
-    monkeypatch.setattr(runner.MetricsLog, "add", add_then_fail)
-    monkeypatch.setattr(runner.Checkpoints, "close", lambda self: (closed.append("checkpoints"), real_ckpt_close(self)))
-    monkeypatch.setattr(runner.MetricsLog, "close", lambda self: (closed.append("log"), real_log_close(self)))
+    monkeypatch.setattr(rundir.MetricsLog, "add", add_then_fail)
+    monkeypatch.setattr(rundir.Checkpoints, "close", lambda self: (closed.append("checkpoints"), real_ckpt_close(self)))
+    monkeypatch.setattr(rundir.MetricsLog, "close", lambda self: (closed.append("log"), real_log_close(self)))
     # Same shapes as `finished_run`, whose programs are in the compilation cache.
     with pytest.raises(OSError, match="No space"):
         train.main(SMALL + ["--total-steps", "100000", "--eval-every", "100000", "--checkpoint-every", "100000",
@@ -389,7 +430,7 @@ def test_a_crash_in_the_loop_saves_the_state_closes_everything_and_resumes(tmp_p
     err = capsys.readouterr().err
     assert "training failed after 384 env steps" in err and f"--resume {run}" in err
     assert "checkpoints" in closed and "log" in closed  # no orbax threads, no open event file
-    monkeypatch.setattr(runner.MetricsLog, "add", real_add)
+    monkeypatch.setattr(rundir.MetricsLog, "add", real_add)
     assert train.main(["--resume", str(run), "--total-steps", "640", "--no-progress"]) == 0
     summary = json.loads((run / "summary.json").read_text())
     assert summary["env_steps"] == 640
@@ -419,7 +460,7 @@ def test_bad_checkpoints_are_clear_errors(finished_run, tmp_path, capsys, monkey
     # A config from before start_states existed: fixed starts are assumed, and the error says so.
     (run / "config.json").write_text(json.dumps({k: v for k, v in cfg.items() if k != "start_states"} | {"hidden": [16, 16]}))
     assert train.main(["--resume", str(run), "--total-steps", "5000"]) == 2
-    assert "resume those with --start-states fresh" in capsys.readouterr().err
+    assert "resume it with --start-states fresh" in capsys.readouterr().err
     (run / "config.json").write_text(json.dumps(cfg))
     # Corrupt array data. In a process of its own: orbax's failed reads leave coroutines on its
     # event loop until the interpreter exits, and their warnings there once broke pytest's teardown.

@@ -9,7 +9,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from retd3_jax import envs, policy_file, runner
+from retd3_jax import config, envs, policy_file, rundir
 from retd3_jax.envs import walking
 from retd3_jax.evaluation import EvalResult, eval_summary, evaluation_key, make_evaluate, make_multi_seed_evaluate, walks
 
@@ -22,7 +22,7 @@ DEFAULT_POLICY = Path(__file__).resolve().parent / "data" / "default_policy.npz"
 def test_the_standard_is_the_tasks_definition():
     assert (STD.episode_length, STD.min_forward_distance, STD.max_y_deviation, STD.max_com_band) == (600, 6.0, 0.3, 0.04)
     assert walking.WALKING_RATE_TO_WALK == 0.9 and walking.MIN_EPISODES == 16
-    assert runner.defaults()["eval_episodes"] == 16
+    assert config.defaults()["eval_episodes"] == 16
 
 
 def test_an_episode_at_the_thresholds_walks_and_each_one_beyond_fails():
@@ -67,11 +67,11 @@ def test_the_summary_takes_time_to_walk_from_the_metrics_rows():
         {"env_steps": 200, "seed": 0, "eval_walking_rate": 0.9375, "wall_time": 20.0},
         {"env_steps": 200, "seed": 1, "eval_walking_rate": 1.0, "wall_time": 20.0},
     ]
-    assert runner.time_to_walk(rows, 0, (300, 1.0, 30.0)) == {"time_to_walk_env_steps": 200, "time_to_walk_s": 20.0}
-    assert runner.time_to_walk(rows, 1, (300, 1.0, 30.0)) == {"time_to_walk_env_steps": 100, "time_to_walk_s": 10.0}
+    assert rundir.time_to_walk(rows, 0, (300, 1.0, 30.0)) == {"time_to_walk_env_steps": 200, "time_to_walk_s": 20.0}
+    assert rundir.time_to_walk(rows, 1, (300, 1.0, 30.0)) == {"time_to_walk_env_steps": 100, "time_to_walk_s": 10.0}
     # The final evaluation counts where the loop did not log it (it walks only there).
-    assert runner.time_to_walk(rows[:1], 0, (300, 0.9, 30.0)) == {"time_to_walk_env_steps": 300, "time_to_walk_s": 30.0}
-    assert runner.time_to_walk(rows[:1], 0, (300, 0.0, 30.0)) == {"time_to_walk_env_steps": None, "time_to_walk_s": None}
+    assert rundir.time_to_walk(rows[:1], 0, (300, 0.9, 30.0)) == {"time_to_walk_env_steps": 300, "time_to_walk_s": 30.0}
+    assert rundir.time_to_walk(rows[:1], 0, (300, 0.0, 30.0)) == {"time_to_walk_env_steps": None, "time_to_walk_s": None}
 
 
 def _result(length, distance, y, com):
