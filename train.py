@@ -137,7 +137,7 @@ def main(argv: list[str] | None = None, started: float | None = None) -> int:
     except rundir.RunError as e:
         print(f"train.py: error: {e}", file=sys.stderr)
         return 2
-    return 0 if not summary.get("stopped") else 130
+    return 128 + int(summary["signal"]) if summary.get("stopped") else 0  # 130 after Ctrl-C, 143 after SIGTERM
 
 
 def exit_without_teardown(code: int) -> None:

@@ -234,17 +234,45 @@ class MetricsLog:
             self.tb = None
 
 
-def export_policies(cfg, env, ts, per_seed_eval, directory: Path, pattern: str) -> list[Path]:
-    """One policy file per seed, named by `pattern` (fields: seed, env_steps); returns the paths."""
+def export_policies(cfg, env, actor_params, env_steps, eval_returns, directory: Path, pattern: str) -> list[Path]:
+    """One policy file per seed (actor_params and env_steps with a leading seed axis; eval_returns:
+    each seed's evaluation return, None where not evaluated), named by `pattern` (fields: seed,
+    env_steps); returns the paths."""
     spec = policy_file.task_spec(env.config)
     directory.mkdir(parents=True, exist_ok=True)
     paths = []
     for i, seed in enumerate(cfg["seeds"]):
-        params = jax.tree.map(lambda x: np.asarray(x)[i], ts.agent.actor_params)
-        steps = int(np.asarray(ts.env_steps)[i])
-        extra = {"algo": cfg["algo"], "seed": seed, "env_steps": steps, "eval_return": per_seed_eval[i]["eval_return"]}
+        params = jax.tree.map(lambda x: np.asarray(x)[i], actor_params)
+        steps = int(np.asarray(env_steps)[i])
+        extra = {"algo": cfg["algo"], "seed": seed, "env_steps": steps, "eval_return": eval_returns[i]}
         paths.append(policy_file.save(directory / pattern.format(seed=seed, env_steps=steps), params, spec, extra))
     return paths
+
+
+def export_run_policies(cfg, env, run_dir: Path, actor_params, env_steps, eval_returns) -> Path:
+    """policy_seed<S>.npz for every seed and policy.npz (the first seed's) in `run_dir`; the latter's path."""
+    paths = export_policies(cfg, env, actor_params, env_steps, eval_returns, run_dir, "policy_seed{seed}.npz")
+    shutil.copyfile(paths[0], run_dir / policy_file.POLICY_FILENAME)
+    return run_dir / policy_file.POLICY_FILENAME
+
+
+def checkpoint_on_disk(run_dir: Path) -> int | None:
+    """The env steps of the latest checkpoint in `run_dir` (an orbax step folder, written whole
+    or not at all), without opening a manager; None if there is none."""
+    folder = run_dir / "checkpoints"
+    steps = [int(p.name) for p in folder.iterdir() if p.name.isdigit()] if folder.is_dir() else []
+    return max(steps) if steps else None
+
+
+def restart(run_dir: Path) -> None:
+    """Clear what a run stopped before its first checkpoint left, but its config: the metrics and
+    TensorBoard files of steps no checkpoint holds."""
+    for name in (METRICS_FILE, "tb"):
+        path = run_dir / name
+        if path.is_dir():
+            shutil.rmtree(path)
+        elif path.exists():
+            path.unlink()
 
 
 def _intact(ts) -> bool:
@@ -269,10 +297,11 @@ def save_after_crash(checkpoints: "Checkpoints", ts, host: dict[str, float], run
     itself is raised again by the caller. Orbax keeps the previous checkpoint beside it."""
     try:
         step = save_latest(checkpoints, ts, host)
-        latest = checkpoints.latest_step()
     except Exception as e:  # the original error matters more; say why nothing newer was saved
-        print(f"training failed, and saving its state failed too ({type(e).__name__}: {e})", file=sys.stderr)
-        step = latest = None
+        first_line = str(e).splitlines()[0][:300] if str(e) else ""
+        print(f"training failed, and saving its state failed too ({type(e).__name__}: {first_line})", file=sys.stderr)
+        step = None
+    latest = checkpoint_on_disk(run_dir)  # what is on disk, whatever the manager's state after a failed save
     saved = f"the last checkpoint is at {latest:,} env steps" if latest is not None else "there is no checkpoint"
     print(f"training failed{f' after {step:,} env steps' if step is not None else ''}; {saved}. "
           f"Continue with: python train.py --resume {run_dir}", file=sys.stderr)
@@ -363,8 +392,7 @@ def write_final_artefacts(cfg: dict[str, Any], run_dir: Path, env, ts, result, p
     np.savez_compressed(run_dir / "final_eval.npz", seeds=np.array(cfg["seeds"]), returns=r.returns,
                         lengths=r.lengths, rewards=r.rewards, alive=r.alive,
                         **{f"metric_{k}": v for k, v in r.metrics.items()})
-    paths = export_policies(cfg, env, ts, per_seed, run_dir, "policy_seed{seed}.npz")
-    shutil.copyfile(paths[0], run_dir / policy_file.POLICY_FILENAME)
+    export_run_policies(cfg, env, run_dir, ts.agent.actor_params, ts.env_steps, [p["eval_return"] for p in per_seed])
     reward_curve_png(rows, run_dir / "reward_curve.png",
                      f"{algo_label(cfg['algo'], cfg['n_critics'])}, seeds {list(cfg['seeds'])}")
 

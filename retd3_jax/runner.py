@@ -9,6 +9,7 @@ compilation in `retd3_jax.launch`, the run directory's files in `retd3_jax.rundi
 from __future__ import annotations
 
 import signal
+import sys
 import time
 from pathlib import Path
 from typing import Any
@@ -49,28 +50,40 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
     `launch.compile_side_by_side`.
     """
     clock = launch.Clock()
-    run_dir.mkdir(parents=True, exist_ok=True)
+    try:
+        run_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as e:  # a file in the way, or no permission
+        raise rundir.RunError(f"cannot make the run directory {run_dir} ({e.strerror}); check --logdir and --run-name") from e
     if not resume:
         if (run_dir / rundir.CONFIG_FILE).exists():
-            raise rundir.RunError(f"{run_dir} already holds a run; pass --resume {run_dir} to continue it, "
+            held = "a run" if rundir.checkpoint_on_disk(run_dir) is not None else "a run stopped before its first checkpoint"
+            raise rundir.RunError(f"{run_dir} already holds {held}; pass --resume {run_dir} to continue it, "
                                   "or another --logdir/--run-name")
         rundir.write_config(run_dir, cfg)
+    elif rundir.checkpoint_on_disk(run_dir) is None and not (run_dir / rundir.SUMMARY_FILE).exists():
+        # Stopped before its first checkpoint (while compiling, say): nothing to continue, so the
+        # same config trains again from the start, in the same directory.
+        print(f"{run_dir} has no checkpoint yet: training it again from the start")
+        rundir.restart(run_dir)
+        rundir.write_config(run_dir, cfg)
+        resume = False
 
-    env = envs.make("LaikagoWalk", **cfg["env"])
-    seeds = list(cfg["seeds"])
-    init, train_chunk, per_chunk, evaluate = make_functions(cfg, env)
-    checkpoints = rundir.Checkpoints(run_dir / "checkpoints", cfg["save_buffer"])
-    keys, eval_keys = seed_keys(seeds)
-    clock.mark("built")
-    clock.seconds["build"] = time.time() - clock.start
     host = {"wall_time": 0.0}
     start_step = None
-    log = None
+    checkpoints = log = None
     # Whatever fails from here on closes the checkpoint manager and the log, a refused resume as
     # well as a crash: no orbax threads or open files left in a long-lived process.
     try:
+        env = envs.make("LaikagoWalk", **cfg["env"])
+        seeds = list(cfg["seeds"])
+        init, train_chunk, per_chunk, evaluate = make_functions(cfg, env)
+        checkpoints = rundir.Checkpoints(run_dir / "checkpoints", cfg["save_buffer"])
+        keys, eval_keys = seed_keys(seeds)
+        clock.mark("built")
+        clock.seconds["build"] = time.time() - clock.start
         if resume and checkpoints.latest_step() is None:
-            raise rundir.RunError(f"--resume {run_dir}: the run has no checkpoint yet; nothing to continue")
+            raise rundir.RunError(f"--resume {run_dir}: the run is finished ({rundir.SUMMARY_FILE}) and has no "
+                                  "checkpoint; nothing to continue")
         sharded = jax.device_count() > 1
         shapes = launch.state_shapes(clock, init, keys, sharded)
         if resume:  # a bad checkpoint is refused before anything is compiled for minutes
@@ -99,18 +112,18 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
         next_ckpt = (env_steps // cfg["checkpoint_every"] + 1) * cfg["checkpoint_every"]
         latest_eval = float("nan")
         last_evaluation = None  # (env_steps, result): the final one is reused by `finish`
-        stop = {"requested": False}
-
-        def request_stop(signum, frame):  # finish the chunk, checkpoint, then exit
-            stop["requested"] = True
-
-        old_handler = signal.signal(signal.SIGTERM, request_stop)
+        # The last whole chunk whose rows are in the log: its step and its actors, on the host, so
+        # that a stop exports them even if the state on the device was given to an unfinished chunk.
+        logged = (env_steps, jax.device_get((ts.agent.actor_params, ts.env_steps)))
+        stop = _Stop()
         bar = _progress(cfg["progress"], total, env_steps)
         t0 = clock.start - host["wall_time"]  # the run's wall clock, over all its resumes
         try:
-            while env_steps < total and not stop["requested"]:
+            stop.install()
+            while env_steps < total and not stop.signal:
                 chunk_start = time.time()
                 ts, metrics = train_chunk(ts)
+                _wait(metrics)
                 metrics = jax.tree.map(np.asarray, metrics)
                 env_steps = int(metrics["env_steps"][0])
                 if "first chunk done" not in clock.timeline:
@@ -129,34 +142,45 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
                         r.update(e)
                     latest_eval = float(np.mean([e["eval_return"] for e in ev]))
                     if cfg["snapshots"]:
-                        rundir.export_policies(cfg, env, ts, ev, run_dir / SNAPSHOT_DIR, SNAPSHOT_PATTERN)
+                        rundir.export_policies(cfg, env, ts.agent.actor_params, ts.env_steps,
+                                               [e["eval_return"] for e in ev], run_dir / SNAPSHOT_DIR, SNAPSHOT_PATTERN)
                     next_eval += cfg["eval_every"]
                 log.add(env_steps, rows, seeds)
+                logged = (env_steps, jax.device_get((ts.agent.actor_params, ts.env_steps)))
                 if env_steps >= next_ckpt:
                     with clock.timed("checkpoint"):
                         checkpoints.save(ts, env_steps, {"wall_time": time.time() - t0})
                     next_ckpt += cfg["checkpoint_every"]
                 returns = [r["episode_return"] for r in rows if np.isfinite(r.get("episode_return", np.nan))]
                 bar.update(env_steps, sps, latest_eval, float(np.mean(returns)) if returns else float("nan"))
-        except KeyboardInterrupt:
-            stop["requested"] = True
+                stop.chunk_seconds = chunk_s
+        except KeyboardInterrupt:  # a second Ctrl-C: at once, keeping the last checkpoint
+            stop.now = True
         except Exception:
             rundir.save_after_crash(checkpoints, ts, {"wall_time": time.time() - t0}, run_dir)
             raise
         finally:
-            signal.signal(signal.SIGTERM, old_handler)
+            stop.uninstall()
             bar.close()
-        with clock.timed("checkpoint"):
-            rundir.save_latest(checkpoints, ts, {"wall_time": time.time() - t0})
-            last_checkpoint = checkpoints.latest_step()
-            checkpoints.close()
-        log.close()
-        if stop["requested"]:
-            saved = f"last checkpoint at {last_checkpoint:,} env steps" if last_checkpoint is not None else "no checkpoint yet"
-            print(f"stopped at {env_steps:,} env steps; {saved}. Continue with: python train.py --resume {run_dir}")
-            return {"stopped": True, "env_steps": env_steps}
-    finally:  # both close once: on the normal way out these are no-ops
+        if not stop.now:  # the state of the last whole chunk, which is also the log's last row
+            with clock.timed("checkpoint"):
+                rundir.save_latest(checkpoints, ts, {"wall_time": time.time() - t0})
+        last_checkpoint = checkpoints.latest_step()
         checkpoints.close()
+        log.close()
+        if stop.signal:
+            done, (actors, steps) = logged
+            policy = (rundir.export_run_policies(cfg, env, run_dir, actors, steps, [None] * len(seeds))
+                      if done > 0 else None)
+            _say_stopped(run_dir, f"after {done:,} env steps (the last whole chunk)", last_checkpoint, policy)
+            return {"stopped": True, "signal": stop.signal, "env_steps": done, "checkpoint": last_checkpoint}
+    except KeyboardInterrupt:  # outside the training loop: while building, compiling or stopping
+        last_checkpoint = rundir.checkpoint_on_disk(run_dir)
+        _say_stopped(run_dir, "before training began" if log is None else "while stopping", last_checkpoint, None)
+        return {"stopped": True, "signal": signal.SIGINT, "env_steps": last_checkpoint or 0, "checkpoint": last_checkpoint}
+    finally:  # both close once: on the normal way out these are no-ops
+        if checkpoints is not None:
+            checkpoints.close()
         if log is not None:
             log.close()
     clock.mark("training done")
@@ -178,6 +202,53 @@ def finish(cfg, run_dir: Path, env, ts, evaluate, eval_keys, rows, t0: float, cl
     seconds = dict(clock.seconds, finish=time.time() - finish_start)
     extra = {"seconds": {k: round(v, 3) for k, v in seconds.items()}, "startup_s": startup, "timeline_s": clock.timeline}
     return rundir.summarise(cfg, run_dir, per_seed, rows, int(np.asarray(ts.env_steps)[0]), time.time() - t0, extra)
+
+
+def _say_stopped(run_dir: Path, when: str, checkpoint: int | None, policy: Path | None) -> None:
+    saved = (f"last checkpoint at {checkpoint:,} env steps" if checkpoint is not None
+             else "no checkpoint yet, so --resume trains it again from the start")
+    exported = f"; its policy is in {policy}" if policy is not None else ""
+    print(f"stopped {when}; {saved}{exported}. Continue with: python train.py --resume {run_dir}")
+
+
+class _Stop:
+    """SIGINT and SIGTERM while training: the first asks to stop after the current chunk (its
+    checkpoint and log row kept); a second Ctrl-C stops at once (KeyboardInterrupt), keeping the
+    last checkpoint."""
+
+    def __init__(self):
+        self.signal: int | None = None  # the first signal received
+        self.now = False
+        self.chunk_seconds: float | None = None  # the last chunk's duration, for the message
+        self._old: dict[int, Any] = {}
+
+    def install(self) -> None:
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            self._old[signum] = signal.signal(signum, self._handle)
+
+    def uninstall(self) -> None:
+        for signum, handler in self._old.items():
+            signal.signal(signum, handler)
+        self._old.clear()
+
+    def _handle(self, signum, frame) -> None:
+        if self.signal is not None:
+            if signum == signal.SIGINT:
+                raise KeyboardInterrupt
+            return
+        self.signal = signum
+        about = f" (a chunk takes about {self.chunk_seconds:.0f} s here)" if self.chunk_seconds else ""
+        print(f"\n{signal.Signals(signum).name}: stopping after the current chunk{about}, keeping its checkpoint "
+              "and policy; Ctrl-C again to stop at once, keeping the last checkpoint", file=sys.stderr, flush=True)
+
+
+def _wait(tree) -> None:
+    """Wait for a dispatched chunk in short sleeps rather than in one blocking call, so that a
+    signal's handler runs at once instead of when the chunk ends; 2 ms sleeps delay a chunk of
+    seconds by well under 0.1 %."""
+    for leaf in jax.tree.leaves(tree):
+        while not leaf.is_ready():
+            time.sleep(0.002)
 
 
 def _train_row(metrics: dict[str, np.ndarray], s: int) -> dict[str, float]:

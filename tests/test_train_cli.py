@@ -439,6 +439,30 @@ def test_a_crash_in_the_loop_saves_the_state_closes_everything_and_resumes(tmp_p
     assert seed0 == [128, 256, 512, 640]  # the failed report's row is the only one missing
 
 
+def test_a_failed_save_names_the_checkpoint_that_is_on_disk(tmp_path, monkeypatch, capsys):
+    real_save = rundir.Checkpoints.save
+
+    def full_disk_after_256(self, ts, step, host):
+        if step > 256:
+            raise OSError(28, "No space left on device")
+        return real_save(self, ts, step, host)
+
+    monkeypatch.setattr(rundir.Checkpoints, "save", full_disk_after_256)
+    with pytest.raises(OSError, match="No space"):
+        train.main(SMALL + ["--total-steps", "100000", "--eval-every", "100000", "--checkpoint-every", "256",
+                            "--seeds", "0", "1", "--logdir", str(tmp_path), "--run-name", "d"])
+    err = capsys.readouterr().err
+    assert "saving its state failed too (OSError: [Errno 28] No space left on device)" in err
+    assert f"the last checkpoint is at 256 env steps. Continue with: python train.py --resume {tmp_path / 'd'}" in err
+    assert _checkpoint_steps(tmp_path / "d") == [256]
+
+
+def test_a_logdir_that_is_a_file_is_refused_with_a_message(tmp_path, capsys):
+    (tmp_path / "file").write_text("")
+    assert train.main(SMALL + ["--logdir", str(tmp_path / "file"), "--run-name", "r"]) == 2
+    assert "cannot make the run directory" in capsys.readouterr().err
+
+
 def test_bad_checkpoints_are_clear_errors(finished_run, tmp_path, capsys, monkeypatch):
     run = tmp_path / "copy"
     shutil.copytree(finished_run, run)
@@ -502,21 +526,81 @@ def test_train_py_as_a_script_leaves_every_file_complete(tmp_path):
     assert (run / "reward_curve.png").read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_sigterm_stops_after_the_chunk_with_a_checkpoint(tmp_path):
-    run = tmp_path / "t"
+def _launch(tmp_path: Path, name: str) -> subprocess.Popen:
+    """train.py in a subprocess, long enough to be stopped; same shapes as `finished_run`, so it
+    finds its programs in the compilation cache."""
     cmd = [sys.executable, str(ROOT / "train.py"), *SMALL, "--total-steps", "100000", "--eval-every", "100000",
-           "--checkpoint-every", "256", "--seeds", "0", "1", "--logdir", str(tmp_path), "--run-name", "t"]
-    proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=os.environ.copy())
-    deadline = time.time() + 600
-    while not _checkpoint_steps(run) and time.time() < deadline and proc.poll() is None:
-        time.sleep(0.5)
-    proc.send_signal(signal.SIGTERM)
+           "--checkpoint-every", "256", "--seeds", "0", "1", "--logdir", str(tmp_path), "--run-name", name]
+    return subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, env=os.environ.copy())
+
+
+def _wait_for(condition, proc: subprocess.Popen, timeout: float = 600) -> None:
+    deadline = time.time() + timeout
+    while not condition() and time.time() < deadline and proc.poll() is None:
+        time.sleep(0.2)
+    assert condition(), "the run ended or timed out first"
+
+
+def _metrics_steps(run: Path) -> list[int]:
+    with (run / "metrics.csv").open() as f:
+        return [int(r["env_steps"]) for r in csv.DictReader(f)][::2]  # rows alternate seed 0, seed 1
+
+
+@pytest.mark.parametrize("signum, code", [(signal.SIGTERM, 143), (signal.SIGINT, 130)])
+def test_a_signal_stops_after_the_chunk_with_its_checkpoint_and_policy(tmp_path, signum, code):
+    run = tmp_path / "t"
+    proc = _launch(tmp_path, "t")
+    _wait_for(lambda: _checkpoint_steps(run), proc)
+    proc.send_signal(signum)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == code, err[-2000:]
+    assert f"{signal.Signals(signum).name}: stopping after the current chunk" in err
+    stopped = [line for line in out.splitlines() if line.startswith("stopped after")]
+    assert stopped and "--resume" in stopped[0] and "policy.npz" in stopped[0], out[-2000:]
+    steps = int(stopped[0].split()[2].replace(",", ""))
+    # The state at the stop is saved (not only the last periodic one), its row is in the log, and
+    # its policy is exported.
+    assert _checkpoint_steps(run)[-1] == steps and f"last checkpoint at {steps:,} env steps" in stopped[0]
+    assert _metrics_steps(run)[-1] == steps
+    assert policy_file.load(run / policy_file.POLICY_FILENAME).spec["env_steps"] == steps
+
+
+def test_ctrl_c_twice_stops_at_once_and_the_run_continues(tmp_path):
+    run = tmp_path / "i"
+    proc = _launch(tmp_path, "i")
+    _wait_for(lambda: len(_checkpoint_steps(run)) >= 1, proc)
+    proc.send_signal(signal.SIGINT)
+    proc.send_signal(signal.SIGINT)
     out, err = proc.communicate(timeout=300)
     assert proc.returncode == 130, err[-2000:]
-    stopped = [line for line in out.splitlines() if line.startswith("stopped at")]
-    assert stopped and "--resume" in stopped[0]
-    steps = int(stopped[0].split()[2].replace(",", ""))
-    assert _checkpoint_steps(run)[-1] == steps  # the state at the stop is saved, not only the last periodic one
+    assert "Traceback" not in err, err[-2000:]
+    stopped = [line for line in out.splitlines() if line.startswith("stopped")]
+    assert stopped and f"--resume {run}" in stopped[0], out[-2000:]
+    last = _checkpoint_steps(run)[-1]
+    assert f"last checkpoint at {last:,} env steps" in stopped[0]
+    assert train.main(["--resume", str(run), "--total-steps", str(last + 256), "--no-progress"]) == 0
+    seed0 = _metrics_steps(run)
+    assert seed0 == sorted(set(seed0)) and seed0[0] == 128  # nothing duplicated, nothing lost before the checkpoint
+
+
+def test_a_run_stopped_while_compiling_trains_again_under_its_name(tmp_path, capsys):
+    run = tmp_path / "c"
+    proc = _launch(tmp_path, "c")
+    _wait_for(lambda: (run / "config.json").is_file(), proc)  # written first, before the env is built
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=300)
+    assert proc.returncode == 130, err[-2000:]
+    assert "Traceback" not in err, err[-2000:]
+    assert f"stopped before training began; no checkpoint yet, so --resume trains it again from the start. " \
+           f"Continue with: python train.py --resume {run}" in out
+    assert not _checkpoint_steps(run)
+    # Relaunching the same name points at --resume, and --resume trains it from the start.
+    assert train.main(SMALL + ["--logdir", str(tmp_path), "--run-name", "c"]) == 2
+    assert "stopped before its first checkpoint; pass --resume" in capsys.readouterr().err
+    assert train.main(["--resume", str(run), "--total-steps", "256", "--no-progress"]) == 0
+    assert "has no checkpoint yet: training it again from the start" in capsys.readouterr().out
+    assert _metrics_steps(run) == [128, 256]
+    assert json.loads((run / "summary.json").read_text())["env_steps"] == 256
 
 
 def test_cpu_deadlock_guard_pins_large_cpu_batches_to_one_core():
