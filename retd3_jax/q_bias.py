@@ -55,6 +55,8 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from retd3_jax import evaluation
+
 DEFAULT_TOLERANCE = 1e-2
 # How each algorithm reduces its critics in its target: the min of a uniformly random pair of
 # distinct critics, of the fixed pair (0, 1), or its only critic. retd3_pair and retd3_mean name
@@ -258,36 +260,16 @@ def measure_agents(env, agent, keys: jax.Array, length: int, tolerance: float = 
 # ------------------------------------------------------------------------------------------------
 
 
-def _run_dir_files():
-    """The module that owns a run directory's files (`Checkpoints`, `load_run_config`):
-    retd3_jax.rundir once that module exists, retd3_jax.runner before."""
-    try:
-        from retd3_jax import rundir
-    except ImportError:
-        from retd3_jax import runner as rundir
-    return rundir
-
-
-def _evaluation_key(seed: int) -> jax.Array:
-    """The key of `seed`'s evaluations (their start states), wherever the runner keeps it."""
-    try:
-        from retd3_jax.evaluation import evaluation_key
-    except ImportError:
-        from retd3_jax.runner import evaluation_key
-    return evaluation_key(seed)
-
-
 class RunAgents:
     """A run directory's env, config and checkpoints, each checkpoint's agent restored on request."""
 
     def __init__(self, run_dir: str | Path):
-        from retd3_jax import envs, runner
+        from retd3_jax import envs, rundir, runner
 
-        files = _run_dir_files()
         self.run_dir = Path(run_dir)
         try:
-            self.cfg = files.load_run_config(self.run_dir, {})
-        except RuntimeError as e:  # the runner's RunError, its message about --resume aside
+            self.cfg = rundir.load_run_config(self.run_dir, {})
+        except rundir.RunError as e:  # its message about --resume aside
             raise ValueError(str(e).replace("--resume ", "")) from None
         if self.cfg["algo"] not in SUPPORTED_ALGOS:
             raise ValueError(f"{self.run_dir}: q_bias supports {SUPPORTED_ALGOS}, not {self.cfg['algo']!r}")
@@ -296,7 +278,7 @@ class RunAgents:
         init, _, _ = runner.make_trainer(self.cfg, wrapped)
         self.seeds = [int(s) for s in self.cfg["seeds"]]
         self.template = jax.eval_shape(init, jnp.stack([jax.random.PRNGKey(s) for s in self.seeds]))
-        self.checkpoints = files.Checkpoints(self.run_dir / "checkpoints", bool(self.cfg["save_buffer"]))
+        self.checkpoints = rundir.Checkpoints(self.run_dir / "checkpoints", bool(self.cfg["save_buffer"]))
 
     def steps(self) -> list[int]:
         return sorted(int(s) for s in self.checkpoints.manager.all_steps())
@@ -315,7 +297,7 @@ class RunAgents:
     def keys(self, episodes: int) -> jax.Array:
         """(seeds, episodes, 2): each seed's evaluation key split as the evaluation splits it, so
         with the run's eval_episodes these are the evaluation's own episodes."""
-        return jnp.stack([jax.random.split(_evaluation_key(s), episodes) for s in self.seeds])
+        return jnp.stack([jax.random.split(evaluation.evaluation_key(s), episodes) for s in self.seeds])
 
     def close(self) -> None:
         self.checkpoints.close()
