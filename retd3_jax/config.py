@@ -20,7 +20,7 @@ import math
 from typing import Any
 
 from retd3_jax import envs
-from retd3_jax.agents.off_policy import ALGORITHMS, AgentConfig
+from retd3_jax.agents.off_policy import ALGORITHMS, ENSEMBLE_ALGORITHMS, AgentConfig
 from retd3_jax.agents.ppo import PPOConfig
 from retd3_jax.envs import walking
 
@@ -82,8 +82,8 @@ def choice(default, help, choices, **meta):
 @dataclasses.dataclass(frozen=True)
 class RunConfig:
     algo: str = choice("retd3", "algorithm (default retd3)", ALGORITHM_NAMES)
-    n_critics: int = integer(_AGENT.n_critics, "critics in the ensemble, N >= 2 for retd3 (default 4; td3 and sac: 2, "
-                                               "ddpg: 1)")
+    n_critics: int = integer(_AGENT.n_critics, "critics in the ensemble, N >= 2 for retd3, retd3_pair and retd3_mean "
+                                               "(default 4; td3 and sac: 2, ddpg: 1)")
     num_envs: int = integer(512, "parallel envs per seed (default 512; paper preset 1)")
     total_steps: int = integer(1_000_000, "env steps (transitions) per seed, rounded up to whole reports "
                                           "(default 5e6; paper preset 1e6)")
@@ -273,8 +273,9 @@ def validate(cfg: dict[str, Any]) -> None:
         _check_field(cfg, name)
     f = flag
     algo = cfg["algo"]
-    if algo == "retd3" and cfg["n_critics"] < 2:
-        raise ValueError(f"{f('n_critics')} must be >= 2 for retd3 (it draws a pair of critics), got {cfg['n_critics']}")
+    if algo in ENSEMBLE_ALGORITHMS and cfg["n_critics"] < 2:
+        raise ValueError(f"{f('n_critics')} must be >= 2 for {algo} (its target is the min of a pair of critics), "
+                         f"got {cfg['n_critics']}")
     if algo in FIXED_CRITICS and cfg["n_critics"] != FIXED_CRITICS[algo]:
         raise ValueError(f"{f('n_critics')}: {algo} uses exactly {FIXED_CRITICS[algo]} critic(s), got {cfg['n_critics']}")
     if cfg["batch_size"] > cfg["buffer_size"]:

@@ -6,13 +6,13 @@
     python -m retd3_jax.experiments stats --runs exp/ --all-pairs    # IQM, intervals, P(improvement) only
     python -m retd3_jax.experiments curves --series RE-TD3=runs/a TD3=runs/b --out curves.png   # runs in progress too
 
-`compare` trains one run directory per algorithm under --out (`retd3_n<N>` for RE-TD3, the
-algorithm's name otherwise), `ablate-n` one per N (`retd3_n<N>`), each with all --seeds side by side
-in one jit (`retd3_jax.runner.run`); the same --out can hold both, and they then share RE-TD3's
-N = 4 run. A run whose directory already has summary.json is skipped, one that was cut off is
-resumed from its last checkpoint (or restarted if it had none), so rerunning the same command
-continues an interrupted experiment. A directory trained with a different config is refused, not
-reused. Then the figures and tables (`retd3_jax.figures`) go to OUT/figures/<command>/.
+`compare` trains one run directory per algorithm under --out (`<algo>_n<N>` for RE-TD3 and its
+ablations retd3_pair and retd3_mean, the algorithm's name otherwise), `ablate-n` one per N
+(`retd3_n<N>`), each with all --seeds side by side in one jit (`retd3_jax.runner.run`); the same
+--out can hold both, and they then share RE-TD3's N = 4 run. A run whose directory already has
+summary.json is skipped, one that was cut off is resumed from its last checkpoint (or restarted if
+it had none), so rerunning the same command continues an interrupted experiment. A directory
+trained with a different config is refused, not reused. Then the figures and tables (`retd3_jax.figures`) go to OUT/figures/<command>/.
 
 Every training flag of train.py is passed through (--num-envs, --total-steps, --seeds,
 --eval-every, --hidden, --env-config JSON, ...; `--help` lists them); --algo-config adds per-algorithm
@@ -32,7 +32,6 @@ from typing import Any, Sequence
 DEFAULT_ALGOS = ("retd3", "td3", "sac", "ppo", "ddpg")
 DEFAULT_N_VALUES = (2, 3, 4, 5, 6, 8, 10)
 DEFAULT_SEEDS = (0, 1, 2)
-ENSEMBLE_ALGOS = ("retd3",)  # algorithms whose critic count --n-critics sets (the others fix their own)
 # Keys a finished or cut-off run may differ in from the experiment's config and still be reused.
 REUSABLE_DIFFERENCES = ("progress",)
 # config.defaults() keys that are not plain pass-through flags here.
@@ -158,7 +157,8 @@ def parser() -> argparse.ArgumentParser:
     c = sub.add_parser("compare", help="train several algorithms, then plot", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     c.add_argument("--algos", nargs="+", default=list(DEFAULT_ALGOS), help=f"algorithms (default {' '.join(DEFAULT_ALGOS)})")
-    c.add_argument("--n-critics", type=_integer, default=None, help="RE-TD3's ensemble size N (default the runner's, 4)")
+    c.add_argument("--n-critics", type=_integer, default=None,
+                   help="the N of retd3, retd3_pair and retd3_mean (default the runner's, 4)")
 
     a = sub.add_parser("ablate-n", help="train RE-TD3 for several N, then plot", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -231,7 +231,9 @@ def draw_curves(args: argparse.Namespace) -> None:
 
 
 def run_name(cfg: dict[str, Any]) -> str:
-    return f"{cfg['algo']}_n{cfg['n_critics']}" if cfg["algo"] in ENSEMBLE_ALGOS else cfg["algo"]
+    from retd3_jax.agents.off_policy import ENSEMBLE_ALGORITHMS  # those whose N --n-critics sets
+
+    return f"{cfg['algo']}_n{cfg['n_critics']}" if cfg["algo"] in ENSEMBLE_ALGORITHMS else cfg["algo"]
 
 
 def common_overrides(args: argparse.Namespace) -> dict[str, Any]:
@@ -246,6 +248,7 @@ def common_overrides(args: argparse.Namespace) -> dict[str, Any]:
 def plan(args: argparse.Namespace) -> list[tuple[str, dict[str, Any]]]:
     """[(run name, resolved config)], every config resolved (and so validated) before any training."""
     from retd3_jax import config
+    from retd3_jax.agents.off_policy import ENSEMBLE_ALGORITHMS
 
     base = common_overrides(args)
     per_algo = args.algo_config or {}
@@ -253,7 +256,7 @@ def plan(args: argparse.Namespace) -> list[tuple[str, dict[str, Any]]]:
         requests = []
         for algo in args.algos:
             o = dict(base, algo=algo)
-            if algo in ENSEMBLE_ALGOS and args.n_critics is not None:
+            if algo in ENSEMBLE_ALGORITHMS and args.n_critics is not None:
                 o["n_critics"] = args.n_critics
             requests.append((algo, o))
         unused = set(per_algo) - set(args.algos)

@@ -25,7 +25,8 @@ from retd3_jax import robot
 
 CONVERGE_TOLERANCE = 0.10  # steps to converge: within 10% of the final evaluation return from then on
 
-DISPLAY = {"retd3": "RE-TD3", "td3": "TD3", "sac": "SAC", "ppo": "PPO", "ddpg": "DDPG"}
+DISPLAY = {"retd3": "RE-TD3", "td3": "TD3", "sac": "SAC", "ppo": "PPO", "ddpg": "DDPG",
+           "retd3_pair": "RE-TD3 pair target only", "retd3_mean": "RE-TD3 mean actor only"}
 
 # The paper's reported results (read off its figures and text, so "about"): final reward after
 # training, centre-of-mass height band (max - min over an episode), lateral y deviation.

@@ -25,6 +25,7 @@ import jax
 import numpy as np
 
 from retd3_jax import envs, figures, policy_file
+from retd3_jax.agents.off_policy import ENSEMBLE_ALGORITHMS
 from retd3_jax.config import RESUMABLE_CHANGES, defaults, flag, validate
 from retd3_jax.envs import walking
 
@@ -347,7 +348,7 @@ def time_to_walk(rows: list[dict[str, Any]], seed: int, final: tuple[int, float,
 
 
 def algo_label(algo: str, n_critics: int) -> str:
-    return f"{algo} (N={n_critics})" if algo == "retd3" else algo
+    return f"{algo} (N={n_critics})" if algo in ENSEMBLE_ALGORITHMS else algo
 
 
 def format_summary(s: dict[str, Any]) -> str:

@@ -23,9 +23,19 @@ How RE-TD3 (Randomized Ensemble TD3) differs from TD3, in full:
                 RE-TD3: -mean_i Q_i(s, pi(s)) over all N   (the paper's choice)
 
 Both use TD3's target policy smoothing, pi'(s') + clip(N(0, sigma), -c, c)
-clipped to [-1, 1]. With N = 2 the random pair is always {0, 1}, so RE-TD3's
-target is TD3's exactly; only the actor loss differs (mean of both critics vs
-the first).
+clipped to [-1, 1]. Two ablations sit between them, each taking one of RE-TD3's
+changes; like RE-TD3 they have N >= 2 critics, all N regressing on y
+(`ENSEMBLE_ALGORITHMS`):
+
+                target pair              actor loss
+    td3         {0, 1}                   -Q_0               (N = 2)
+    retd3_pair  random, among N          -Q_0
+    retd3_mean  {0, 1}                   -mean of all N     (critics 2+ enter only the actor loss)
+    retd3       random, among N          -mean of all N
+
+With N = 2 the random pair is always {0, 1}, so RE-TD3's target is TD3's
+exactly: retd3_pair is td3 and retd3_mean is retd3, bit for bit; retd3 and td3
+differ only in the actor loss (mean of both critics vs the first).
 
 The baselines use the same core:
 
@@ -83,8 +93,8 @@ class AgentConfig:
             raise ValueError(f"ddpg uses exactly 1 critic, got n_critics={self.n_critics}")
         if not self.alpha > 0:
             raise ValueError(f"alpha must be > 0, got {self.alpha}")
-        if self.algo == "retd3" and self.n_critics < 2:
-            raise ValueError(f"retd3 needs n_critics >= 2 to draw a pair, got {self.n_critics}")
+        if self.algo in ENSEMBLE_ALGORITHMS and self.n_critics < 2:
+            raise ValueError(f"{self.algo} needs n_critics >= 2 for its pair of target critics, got {self.n_critics}")
         if self.policy_delay < 1:
             raise ValueError(f"policy_delay must be >= 1, got {self.policy_delay}")
         if self.batch_size < 1:
@@ -454,5 +464,10 @@ ALGORITHMS: dict[str, Algorithm] = {
     "ddpg": Algorithm(no_draw, ddpg_target, td3_actor_loss, explore_with_noise),
     "td3": Algorithm(td3_draw, clipped_double_q_target, td3_actor_loss, explore_with_noise),
     "retd3": Algorithm(retd3_draw, clipped_double_q_target, retd3_actor_loss, explore_with_noise),
+    # RE-TD3's two changes one at a time: its random-pair target alone, its mean-of-N actor loss alone.
+    "retd3_pair": Algorithm(retd3_draw, clipped_double_q_target, td3_actor_loss, explore_with_noise),
+    "retd3_mean": Algorithm(td3_draw, clipped_double_q_target, retd3_actor_loss, explore_with_noise),
     "sac": Algorithm(sac_draw, sac_target, sac_actor_loss, explore_by_sampling),
 }
+# The algorithms with an ensemble of n_critics >= 2 of the user's choosing (the others fix their own).
+ENSEMBLE_ALGORITHMS = ("retd3", "retd3_pair", "retd3_mean")
