@@ -12,7 +12,8 @@ ablations retd3_pair and retd3_mean, the algorithm's name otherwise), `ablate-n`
 --out can hold both, and they then share RE-TD3's N = 4 run. A run whose directory already has
 summary.json is skipped, one that was cut off is resumed from its last checkpoint (or restarted if
 it had none), so rerunning the same command continues an interrupted experiment. A directory
-trained with a different config is refused, not reused. Then the figures and tables (`retd3_jax.figures`) go to OUT/figures/<command>/.
+trained with a different config is refused, not reused. Then the figures and tables
+(`retd3_jax.figures`) go to OUT/figures/<command>/.
 
 Every training flag of train.py is passed through (--num-envs, --total-steps, --seeds,
 --eval-every, --hidden, --env-config JSON, ...; `--help` lists them); --algo-config adds per-algorithm

@@ -1,6 +1,7 @@
 import collections
 import functools
 import itertools
+import json
 
 import jax
 import jax.numpy as jnp
@@ -8,6 +9,7 @@ import numpy as np
 import pytest
 from toy_envs import random_transitions
 
+from retd3_jax import policy_file
 from retd3_jax.agents import fused, networks, off_policy
 from retd3_jax.agents.off_policy import AgentConfig, act, act_deterministic, init_agent, update
 
@@ -252,6 +254,8 @@ def test_config_defaults_are_table_3():
     [
         dict(algo="td3", n_critics=4),
         dict(algo="retd3", n_critics=1),
+        dict(algo="retd3_pair", n_critics=1),
+        dict(algo="retd3_mean", n_critics=1),
         dict(algo="nope"),
         dict(buffer_capacity=100, batch_size=256),
         dict(policy_delay=0),
@@ -358,7 +362,12 @@ def test_retd3_with_two_critics_has_exactly_td3_target():
 UPDATE_CONFIG = dict(policy_delay=3, tau=0.1)
 
 
-@pytest.mark.parametrize("algo, n", [("retd3", 4), ("td3", 2)])
+# Which pair each target takes and which critics each actor loss ascends (the module docstring's table).
+FIXED_PAIR = ("td3", "retd3_mean")
+FIRST_CRITIC_ACTOR = ("td3", "retd3_pair")
+
+
+@pytest.mark.parametrize("algo, n", [("retd3", 4), ("td3", 2), ("retd3_pair", 4), ("retd3_mean", 4)])
 def test_update_losses_and_soft_targets_against_numpy(algo, n):
     state0 = make_state(n_critics=n, algo=algo, **UPDATE_CONFIG)
     batch = make_batch(8)
@@ -368,7 +377,9 @@ def test_update_losses_and_soft_targets_against_numpy(algo, n):
     target_key, _ = off_policy.update_keys(state0.rng, state0.step)
     noise_key, pair_key = jax.random.split(target_key)
     refs = np_target_all_pairs(state0, batch, jax.random.normal(noise_key, (B, ACT)))
-    pair = (0, 1) if algo == "td3" else tuple(sorted(np.asarray(off_policy.select_pair(pair_key, n)).tolist()))
+    pair = (0, 1) if algo in FIXED_PAIR else tuple(sorted(np.asarray(off_policy.select_pair(pair_key, n)).tolist()))
+    if algo not in FIXED_PAIR:
+        assert pair != (0, 1)  # this state's draw, so a fixed-pair target would not match
     y = refs[pair]
     q = np_critics(state0.critic_params, batch.obs, batch.action)
     np.testing.assert_allclose(m["target_mean"], y.mean(), rtol=1e-4, atol=1e-5)
@@ -383,7 +394,7 @@ def test_update_losses_and_soft_targets_against_numpy(algo, n):
     assert float(m["actor_updated"]) == 1.0
     # Actor loss against the freshly updated critics: TD3 uses critic 0, RE-TD3 the mean of all N.
     q_pi = np_critics(state3.critic_params, batch.obs, np_actor(state2.actor_params, batch.obs))
-    expected_actor_loss = -q_pi[0].mean() if algo == "td3" else -q_pi.mean()
+    expected_actor_loss = -q_pi[0].mean() if algo in FIRST_CRITIC_ACTOR else -q_pi.mean()
     np.testing.assert_allclose(m["actor_loss"], expected_actor_loss, rtol=1e-4, atol=1e-5)
     # Polyak: target <- tau * online_new + (1 - tau) * target_old, for the actor and every critic.
     for online, old, got in [
@@ -611,3 +622,64 @@ def test_baseline_critic_loss_decreases_on_fixed_batch(algo, n):
 def test_baseline_configs_reject_bad_values(kwargs):
     with pytest.raises(ValueError):
         AgentConfig(**kwargs)
+
+
+# ---- RE-TD3's two changes one at a time: retd3_pair and retd3_mean -------------------------
+
+# With 2 critics the random pair is always {0, 1}: each ablation is then the algorithm whose actor loss it has.
+SAME_AT_TWO_CRITICS = [("retd3_pair", "td3"), ("retd3_mean", "retd3")]
+
+
+@pytest.mark.parametrize("ablation, same", SAME_AT_TWO_CRITICS)
+def test_at_two_critics_an_ablation_updates_bit_identically_to_its_twin(ablation, same):
+    batches = jax.tree.map(lambda *x: np.stack(x), *[make_batch(70 + i) for i in range(6)])  # 2 actor updates
+    update_many = jax.jit(fused.update_many)
+    runs = {algo: jax.device_get(update_many(make_state(n_critics=2, algo=algo, **UPDATE_CONFIG), batches))
+            for algo in {ablation, same, "td3", "retd3"}}
+    (got, got_m), (want, want_m) = runs[ablation], runs[same]
+    assert tree_equal(got, want) and tree_equal(got_m, want_m)
+    # The comparison can tell: the other actor loss trains another actor from the same start.
+    other = "retd3" if same == "td3" else "td3"
+    assert not tree_equal(got.actor_params, runs[other][0].actor_params)
+
+
+def test_at_two_critics_retd3_pair_trains_like_td3_from_the_same_seed():
+    """The whole loop (init from the seed, exploration, replay, the fused updates) on the point mass."""
+    from toy_envs import toy_point_mass
+
+    from retd3_jax.training import TrainConfig, make_train_fns
+
+    _, env = toy_point_mass()
+    runs = {}
+    for algo in ("retd3_pair", "td3"):
+        agent = AgentConfig(algo=algo, n_critics=2, hidden=(16, 16), batch_size=32, buffer_capacity=2000)
+        init, train_chunk = make_train_fns(env, TrainConfig(agent=agent, num_envs=4, learning_starts=40,
+                                                            updates_per_step=2, steps_per_chunk=20))
+        ts = init(jax.random.PRNGKey(3))
+        metrics = []
+        for _ in range(2):
+            ts, m = train_chunk(ts)
+            metrics.append(jax.device_get(m))
+        runs[algo] = jax.device_get(ts), metrics
+    (pair_ts, pair_m), (td3_ts, td3_m) = runs["retd3_pair"], runs["td3"]
+    assert int(td3_ts.agent.step) > 0  # it learned
+    leaves = jax.tree.leaves((pair_ts, pair_m)), jax.tree.leaves((td3_ts, td3_m))
+    assert len(leaves[0]) == len(leaves[1])
+    for got, want in zip(*leaves):
+        np.testing.assert_array_equal(got, want)  # NaN (no episode ended in a report) equals NaN
+
+
+def test_train_py_trains_an_ablation_and_refuses_it_one_critic(tmp_path, capsys):
+    import train
+
+    assert train.main(["--algo", "retd3_mean", "--n-critics", "1", "--logdir", str(tmp_path)]) == 2
+    assert "--n-critics must be >= 2 for retd3_mean" in capsys.readouterr().err
+    assert not any(tmp_path.iterdir())
+    small = ["--num-envs", "8", "--buffer-size", "4000", "--batch-size", "64", "--learning-starts", "200",
+             "--hidden", "32", "32", "--eval-episodes", "1", "--steps-per-chunk", "16", "--total-steps", "256",
+             "--env-config", '{"episode_length": 100}', "--no-progress"]
+    assert train.main(small + ["--algo", "retd3_pair", "--logdir", str(tmp_path), "--run-name", "pair"]) == 0
+    assert "== retd3_pair (N=4)," in capsys.readouterr().out
+    summary = json.loads((tmp_path / "pair" / "summary.json").read_text())
+    assert (summary["algo"], summary["n_critics"]) == ("retd3_pair", 4) and np.isfinite(summary["eval_return"])
+    assert policy_file.load(tmp_path / "pair").spec["algo"] == "retd3_pair"
