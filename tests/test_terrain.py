@@ -201,7 +201,7 @@ def test_mjx_collides_every_toe_with_every_ground_geom(name, per_pair):
 
 def test_a_written_scene_is_the_envs_model(tmp_path):
     cfg = {"kind": "rough", "rough": {"relief": 0.03}}
-    written = mujoco.MjModel.from_xml_path(str(terrain.write_scene(cfg, tmp_path / "rough.xml")))
+    written = mujoco.MjModel.from_xml_path(str(laikago.write_scene(cfg, tmp_path / "rough.xml")))
     built = terrain.build(_config({"terrain": cfg})["terrain"]).model()
     assert (written.ngeom, written.nhfield) == (built.ngeom, 1)
     np.testing.assert_allclose(written.hfield_data, built.hfield_data, atol=1e-6)  # MJCF prints 6 digits

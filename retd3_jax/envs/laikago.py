@@ -25,6 +25,7 @@ perturbations: `retd3_jax.envs.randomize`). Observation and action stay the pape
 from __future__ import annotations
 
 import json
+from pathlib import Path
 from typing import Any
 
 import jax
@@ -376,3 +377,16 @@ class LaikagoWalk(Env):
         return robot.build_observation(
             data.qpos[7:], data.qvel[6:], toe_heights, data.qpos[:3], data.qpos[3:7], lin_acc_world, jnp
         ).astype(jnp.float32)
+
+
+def write_scene(terrain_config: dict[str, Any], path: str | Path) -> Path:
+    """Save the whole MJCF scene (robot and heights inline, to the 6 digits MJCF prints) of the env's
+    terrain group with the changes `terrain_config` (validated), to open in MuJoCo's viewer:
+    `python -c "from retd3_jax.envs import laikago; laikago.write_scene({'kind': 'rough'}, 'rough.xml')"`."""
+    spec = mujoco.MjSpec.from_file(str(robot.SCENE_XML))
+    terrain.build(resolved_config({"terrain": dict(terrain_config)})["terrain"]).add_to_spec(spec)
+    spec.compile()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(spec.to_xml())
+    return path

@@ -5,7 +5,7 @@ downloads): a grid of heights for `rough`, a list of boxes for `steps` and `slop
 is built from that one data:
 
 * the MJX scene: `add_to_spec` adds the geoms to the MjSpec of `models/laikago_mjcf/scene.xml` at
-  `make()` time (an hfield for `rough`, boxes for `steps` and `slope`); `write_scene` saves the
+  `make()` time (an hfield for `rough`, boxes for `steps` and `slope`); `laikago.write_scene` saves the
   result as MJCF to look at;
 * the PyBullet world (`retd3_jax.pybullet_sim`): the same heights through `p.GEOM_HEIGHTFIELD`,
   the same boxes through `p.GEOM_BOX`;
@@ -270,19 +270,3 @@ def _slope(cfg) -> Terrain:
         [*ramp_centre, ramp_half, half_width, t, -angle],
     ])
     return Terrain(kind="slope", floor=False, boxes=boxes, slope_start=start, slope_tan=math.tan(angle))
-
-
-def write_scene(terrain: dict[str, Any], path: str | Path) -> Path:
-    """Save the whole MJCF scene (robot and heights inline, to the 6 digits MJCF prints) of the env's
-    terrain group with the changes `terrain` (validated), to open in MuJoCo's viewer:
-    `python -c "from retd3_jax.envs import terrain; terrain.write_scene({'kind': 'rough'}, 'rough.xml')"`."""
-    from retd3_jax import robot
-    from retd3_jax.envs.laikago import resolved_config
-
-    spec = mujoco.MjSpec.from_file(str(robot.SCENE_XML))
-    build(resolved_config({"terrain": dict(terrain)})["terrain"]).add_to_spec(spec)
-    spec.compile()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(spec.to_xml())
-    return path
