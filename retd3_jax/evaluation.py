@@ -43,13 +43,16 @@ class EvalResult:
     metrics: dict[str, jax.Array]
 
 
-def make_evaluate(env: Env, num_episodes: int, episode_length: int) -> Callable[[Any, jax.Array], EvalResult]:
-    """Pure `evaluate(actor_params, key) -> EvalResult` of deterministic episodes.
+def make_evaluate(env: Env, num_episodes: int, episode_length: int,
+                  policy: Callable[[Any, jax.Array], jax.Array] = act_deterministic,
+                  ) -> Callable[[Any, jax.Array], EvalResult]:
+    """Pure `evaluate(params, key) -> EvalResult` of deterministic episodes, each action
+    `policy(params, obs)` (our actor's by default; a peer learner's policy in bench/brax_peer.py).
 
     Runs `env.unwrapped`: training wrappers would auto-reset mid-trace and
     truncate on their own clock; here the time limit is `episode_length`.
     """
-    episodes = _make_episodes(env, num_episodes, episode_length, params_per_episode=False)
+    episodes = _make_episodes(env, num_episodes, episode_length, params_per_episode=False, policy=policy)
 
     def evaluate(actor_params, key):
         return episodes(actor_params, jax.random.split(key, num_episodes))
@@ -57,7 +60,8 @@ def make_evaluate(env: Env, num_episodes: int, episode_length: int) -> Callable[
     return evaluate
 
 
-def _make_episodes(env: Env, num_episodes: int, episode_length: int, params_per_episode: bool) -> Callable:
+def _make_episodes(env: Env, num_episodes: int, episode_length: int, params_per_episode: bool,
+                   policy: Callable = act_deterministic) -> Callable:
     """`episodes(actor_params, keys) -> EvalResult`: one deterministic episode per key, each frozen
     once done; actor_params are shared, or one set per episode (leading axis) if
     `params_per_episode`. num_episodes is only checked here, for both evaluations.
@@ -71,7 +75,7 @@ def _make_episodes(env: Env, num_episodes: int, episode_length: int, params_per_
 
     def step(actor_params, carry):
         state, running = carry
-        stepped = base.step(state, act_deterministic(actor_params, state.obs))
+        stepped = base.step(state, policy(actor_params, state.obs))
         state = jax.tree.map(lambda new, old: jnp.where(running, new, old), stepped, state)
         trace = (jnp.where(running, state.reward, 0.0), running, state.metrics)
         return (state, running * (1.0 - state.done)), trace
