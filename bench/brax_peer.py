@@ -188,56 +188,27 @@ def evaluations_every(kw: dict, algo: str, total_steps: int, every: int) -> tupl
 # --- our evaluation of Brax's policy ----------------------------------------------------------------
 
 
-def _evaluation_api():
-    """(make_evaluate, evaluation_key, eval_summary, is_walking or None) of train.py's evaluation."""
-    try:
-        from retd3_jax import evaluation
-
-        return evaluation.make_evaluate, evaluation.evaluation_key, evaluation.eval_summary, None
-    except ImportError:  # the evaluation inside the training and runner modules
-        from retd3_jax import runner, training
-
-        return training.make_evaluate, runner.evaluation_key, runner.eval_summary, runner.is_walking_gait
-
-
 def policy_evaluation(env, episodes: int, episode_length: int, policy):
     """Jitted `evaluate(params, key) -> EvalResult`: train.py's evaluation episodes, with actions
-    from `policy(params, obs)` instead of our actor's.
-
-    The episodes' code takes its deterministic action from the module-level `act_deterministic` of
-    the module that defines `make_evaluate`; that name is pointed at `policy` while the function is
-    traced (once, at its first call), then restored."""
+    from `policy(params, obs)` instead of our actor's."""
     import jax
 
-    make_evaluate = _evaluation_api()[0]
-    module = sys.modules[make_evaluate.__module__]
-    if not hasattr(module, "act_deterministic"):
-        raise RuntimeError(f"{module.__name__} has no act_deterministic for a peer's policy to stand in for")
-    evaluate = make_evaluate(env, episodes, episode_length)
+    from retd3_jax.evaluation import make_evaluate
 
-    def with_policy(params, key):
-        saved = module.act_deterministic
-        module.act_deterministic = policy
-        try:
-            return evaluate(params, key)
-        finally:
-            module.act_deterministic = saved
-
-    return jax.jit(with_policy)
+    return jax.jit(make_evaluate(env, episodes, episode_length, policy=policy))
 
 
 def walking_summary(result, episode_length: int) -> dict[str, float]:
-    """An evaluation's metrics.csv columns (means over its episodes) and eval_walking_rate, the
-    fraction of its episodes that meet the walking standard, from a one-seed EvalResult."""
+    """An evaluation's metrics.csv columns (means over its episodes, eval_walking_rate the
+    fraction of them that meet the walking standard), from a one-seed EvalResult, as train.py
+    writes them."""
     import jax
     import numpy as np
 
-    _, _, eval_summary, is_walking = _evaluation_api()
-    per_episode = eval_summary(jax.tree.map(lambda x: np.asarray(x)[:, None], result))  # each episode as a seed
-    out = {k: float(np.mean([e[k] for e in per_episode])) for k in per_episode[0]}
-    if is_walking is not None:  # an evaluation that does not rate walking itself
-        out["eval_walking_rate"] = float(np.mean([is_walking(e, episode_length) for e in per_episode]))
-    return out
+    from retd3_jax.evaluation import eval_summary
+
+    (row,) = eval_summary(jax.tree.map(lambda x: np.asarray(x)[None], result), episode_length)  # one seed
+    return row
 
 
 class OurEvaluation:
@@ -247,8 +218,10 @@ class OurEvaluation:
     def __init__(self, env, episodes: int, episode_length: int, seed: int, on_report):
         import jax
 
+        from retd3_jax.evaluation import evaluation_key
+
         self.env, self.episodes, self.episode_length, self.on_report = env, episodes, episode_length, on_report
-        self.key = _evaluation_api()[1](seed)
+        self.key = evaluation_key(seed)
         self.deterministic_key = jax.random.PRNGKey(0)  # a deterministic Brax policy ignores its key
         self.evaluate = None
 

@@ -109,9 +109,8 @@ def test_our_evaluation_of_a_peer_runs_train_py_episodes_with_the_peers_actions(
     from bench import brax_peer
     from retd3_jax import envs
     from retd3_jax.agents import off_policy
+    from retd3_jax.evaluation import eval_summary, evaluation_key, make_evaluate
 
-    make_evaluate, evaluation_key, _, _ = brax_peer._evaluation_api()
-    module = __import__(make_evaluate.__module__, fromlist=["act_deterministic"])
     env = envs.make("LaikagoWalk", episode_length=5)
     agent = off_policy.init_agent(jax.random.PRNGKey(0), env.observation_size, env.action_size,
                                   off_policy.AgentConfig(hidden=(8, 8)))
@@ -127,8 +126,11 @@ def test_our_evaluation_of_a_peer_runs_train_py_episodes_with_the_peers_actions(
     assert traced == [(env.observation_size,)]  # the episodes took their actions from it (one obs per episode)
     for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(peer)):  # the very episodes train.py's evaluation runs
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    assert module.act_deterministic is off_policy.act_deterministic  # put back after tracing
+
+    # the row OurEvaluation.run_evaluation writes, as train.py's metrics.csv has it for one seed
     row = brax_peer.walking_summary(peer, 5)
+    (train_row,) = eval_summary(jax.tree.map(lambda x: x[None], ours), 5)
+    assert row == pytest.approx(train_row) and set(row) == set(train_row)
     assert row["eval_return"] == pytest.approx(float(np.mean(peer.returns))) and row["eval_length"] == 5.0
     assert row["eval_walking_rate"] == 0.0  # 5 steps walk nowhere
 
