@@ -50,12 +50,8 @@ def ours(algo: str, n_critics: int | None, batch_size: int, hidden: tuple[int, .
     """(state, run) with run(state, batches) -> state after all the updates, as training does."""
     from retd3_jax import runner
     from retd3_jax.agents import off_policy
+    from retd3_jax.agents.fused import update_many
     from retd3_jax.agents.replay import Transition
-
-    try:
-        from retd3_jax.agents.fused import update_many
-    except ImportError:  # the fused paths inside the algorithms module
-        from retd3_jax.agents.off_policy import update_many
 
     # the agent train.py would build: the parallel preset's learning rates, policy delay per algorithm
     cfg = runner.resolve_config(dict(algo=algo, n_critics=n_critics if algo == "retd3" else None,
