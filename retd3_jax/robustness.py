@@ -37,24 +37,15 @@ from typing import Any
 import numpy as np
 
 from retd3_jax import policy_file, robot
+from retd3_jax.envs.walking import WALKING_STANDARD
 
 SIMS = ("mjx", "pybullet")
 # Groups a condition sets; a policy's own values of them (what it was trained on) are dropped.
 CONDITION_GROUPS = ("terrain", "randomize", "obs_noise", "push")
 # Held out: training configs default to terrain seed 0.
 EVAL_TERRAIN_SEED = 1
-
-
-def _walking_standard() -> dict[str, float]:
-    """The task's walking standard (retd3_jax.envs.walking, where present), as plain thresholds."""
-    try:
-        from retd3_jax.envs.walking import WALKING_STANDARD
-    except ImportError:  # the same thresholds, where the tree lacks that module
-        return {"min_forward_distance": 6.0, "max_y_deviation": 0.3, "max_com_band": 0.04}
-    return {k: float(getattr(WALKING_STANDARD, k)) for k in ("min_forward_distance", "max_y_deviation", "max_com_band")}
-
-
-WALKING = _walking_standard()
+# The task's walking standard as plain thresholds (the JSON output records them).
+WALKING = {k: float(getattr(WALKING_STANDARD, k)) for k in ("min_forward_distance", "max_y_deviation", "max_com_band")}
 
 # What each criterion requires of an episode besides lasting it whole without a fall.
 CRITERIA = {
