@@ -19,11 +19,9 @@ from pathlib import Path
 from typing import Any
 
 import retd3_jax  # noqa: F401  # sets XLA_FLAGS before any computation (docs/training.md, "A CPU deadlock")
+from retd3_jax.envs.walking import WALKING_RATE_TO_WALK
 
 ROOT = Path(__file__).resolve().parent.parent
-# A seed walks at the first evaluation where at least this fraction of its episodes meet the walking
-# standard (metrics.csv's eval_walking_rate; docs/benchmarks.md, "Time to walk").
-WALK_RATE = 0.9
 
 
 def write_json(path: Path | None, result: Any) -> None:
@@ -69,8 +67,9 @@ def number(row: dict, key: str) -> float:
         return math.nan
 
 
-def first_walk(rows: list[dict], seed: int, rate: float = WALK_RATE) -> dict | None:
-    """The first row of `seed` (in env steps) whose evaluation has eval_walking_rate >= rate, or None."""
+def first_walk(rows: list[dict], seed: int, rate: float = WALKING_RATE_TO_WALK) -> dict | None:
+    """The first row of `seed` (in env steps) whose evaluation has eval_walking_rate >= rate (the
+    fraction of its episodes that meet the walking standard; docs/benchmarks.md, "Time to walk"), or None."""
     mine = sorted((r for r in rows if str(r.get("seed")) == str(seed)), key=lambda r: number(r, "env_steps"))
     return next((r for r in mine if number(r, "eval_walking_rate") >= rate), None)
 

@@ -53,7 +53,8 @@ import time
 from pathlib import Path
 from typing import Callable
 
-from bench.common import ROOT, WALK_RATE, first_walk, number, train_child_argv, write_json
+from bench.common import ROOT, first_walk, number, train_child_argv, write_json
+from retd3_jax.envs.walking import WALKING_RATE_TO_WALK
 
 
 def ours(algo: str) -> Callable:
@@ -279,7 +280,7 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--total-steps", type=float, default=2e7, help="env steps per seed at most")
     p.add_argument("--eval-every", type=float, default=2.5e5, help="env steps between evaluations")
     p.add_argument("--eval-episodes", type=int, default=16, help="evaluation episodes per seed")
-    p.add_argument("--walk-rate", type=float, default=WALK_RATE, help="fraction of episodes that must walk")
+    p.add_argument("--walk-rate", type=float, default=WALKING_RATE_TO_WALK, help="fraction of episodes that must walk")
     p.add_argument("--warm", action="store_true", help="also run each again on the compile cache its cold run filled")
     p.add_argument("--train-args", default="", help="more train.py flags for our learners, as one string")
     p.add_argument("--peer-args", default="", help="more bench/brax_peer.py flags for the peers, as one string")

@@ -22,6 +22,7 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from retd3_jax import robot
+from retd3_jax.envs import walking
 
 CONVERGE_TOLERANCE = 0.10  # steps to converge: within 10% of the final evaluation return from then on
 
@@ -426,9 +427,6 @@ def bar_figures(rows: Sequence[dict[str, Any]], out: Path, data: dict[str, Any],
 # ------------------------------------------------------------------------------------------------
 
 WALKING_RATE = "eval_walking_rate"  # per seed and evaluation: the fraction of its episodes that walk
-# A seed walks once at least this fraction of its evaluation episodes meets the walking standard;
-# its env steps to walk are those of the first evaluation at which it does.
-WALKING_RATE_TO_WALK = 0.9
 PROFILE_TAUS = 51  # thresholds per performance profile
 
 
@@ -453,7 +451,7 @@ def seed_scores(run: Run) -> dict[str, np.ndarray]:
     """Per-seed scores of a finished run, in the order of `run.seeds`: final_return (the final
     evaluation, summary.json), walking_rate (the final evaluation's eval_walking_rate) and
     steps_to_walk (env steps of the seed's first evaluation with eval_walking_rate >=
-    WALKING_RATE_TO_WALK; stats.NEVER if none had). The last two only for runs that record
+    walking.WALKING_RATE_TO_WALK; stats.NEVER if none had). The last two only for runs that record
     eval_walking_rate."""
     from retd3_jax import stats
 
@@ -469,7 +467,7 @@ def seed_scores(run: Run) -> dict[str, np.ndarray]:
         if not mine:
             return out
         rates.append(mine.get(final_steps, math.nan))
-        steps_to_walk.append(stats.first_reaching(list(mine), list(mine.values()), WALKING_RATE_TO_WALK))
+        steps_to_walk.append(stats.first_reaching(list(mine), list(mine.values()), walking.WALKING_RATE_TO_WALK))
     if not np.isnan(rates).any():
         out["walking_rate"] = np.array(rates)
     out["steps_to_walk"] = np.array(steps_to_walk)
@@ -519,7 +517,7 @@ def stats_report(runs: Sequence[Run], bootstrap=None, reference: str | None = No
             names = list(have)
             pairs[m.key] = [stats.verdict(a, have[a], b, have[b], bootstrap, m.higher_is_better)
                             for i, a in enumerate(names) for b in names[i + 1:]]
-    return {"bootstrap": bootstrap.as_dict(), "reference": reference, "walking_rate_to_walk": WALKING_RATE_TO_WALK,
+    return {"bootstrap": bootstrap.as_dict(), "reference": reference, "walking_rate_to_walk": walking.WALKING_RATE_TO_WALK,
             "metrics": [dataclasses.asdict(m) for m in SEED_METRICS], "learners": learners,
             "improvement": improvement, "pairs": pairs}
 
@@ -585,7 +583,7 @@ def stats_markdown(report: dict[str, Any]) -> str:
         f"bootstrap seed {b['seed']}). Final evaluation return: summary.json. Walking rate: the final "
         f"evaluation's {WALKING_RATE}, the fraction of the seed's evaluation episodes that meet the walking "
         f"standard. Env steps to walk: the first evaluation (metrics.csv) with {WALKING_RATE} >= "
-        f"{WALKING_RATE_TO_WALK:g}; in brackets the seeds that got there. A seed that never did counts as "
+        f"{walking.WALKING_RATE_TO_WALK:g}; in brackets the seeds that got there. A seed that never did counts as "
         "its run's env steps in the IQM (so an IQM marked ≥ is a lower bound) and as worse than any time "
         "in P(learner > reference). n/a: the run records no walking rate.",
     ]
@@ -745,11 +743,9 @@ def metrics_path(source: str | Path) -> Path:
 
 def evaluation_series(sources: Sequence[str | Path]) -> dict[str, Any]:
     """Every evaluation in `sources`' metrics, grouped by env steps: mean and population std of the
-    return over seeds, and how many seeds walked (`eval_walking_rate` >= WALKING_RATE_TO_WALK,
-    `retd3_jax.envs.walking`). The seeds of different sources are different agents even where
+    return over seeds, and how many seeds walked (`eval_walking_rate` >=
+    `retd3_jax.envs.walking.WALKING_RATE_TO_WALK`). The seeds of different sources are different agents even where
     their numbers coincide (two runs of seed 0)."""
-    from retd3_jax.envs import walking
-
     required = ("env_steps", "seed", "eval_return", "eval_walking_rate")
     paths = [metrics_path(s) for s in sources]
     by_steps: dict[int, list[tuple[int, int, float, float]]] = {}
