@@ -590,23 +590,48 @@ def stats_markdown(report: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def _shared_metrics(learners: dict[str, Any]) -> list[SeedMetric]:
+    """The SEED_METRICS every learner of a `stats_report` has an IQM of."""
+    return [m for m in SEED_METRICS if all(m.key in e["iqm"] for e in learners.values())]
+
+
+def interval_figure(report: dict[str, Any]):
+    """rliable's interval plot of `stats_report`: each learner's IQM and interval, one panel per
+    score every learner has; the open matplotlib figure."""
+    pyplot()  # before rliable's plot_utils imports pyplot: the Agg backend
+    from rliable import plot_utils
+
+    learners = report["learners"]
+    shown = _shared_metrics(learners)
+    points = {label: np.array([e["iqm"][m.key].point for m in shown]) for label, e in learners.items()}
+    intervals = {label: np.array([[e["iqm"][m.key].low for m in shown], [e["iqm"][m.key].high for m in shown]])
+                 for label, e in learners.items()}
+    # wspace: room between panels for the tick labels at their edges (rliable's 0.11 lets a
+    # panel's last label run into the next one's first).
+    fig, axes = plot_utils.plot_interval_estimates(points, intervals, [m.title for m in shown],
+                                                   algorithms=list(learners), xlabel="", subfigure_width=4.0,
+                                                   row_height=0.5, wspace=0.3)
+    # Above the panels' titles, wherever their size puts them in a figure only a few rows high.
+    renderer = fig.canvas.get_renderer()
+    titles_top = max(ax.title.get_window_extent(renderer).y1 for ax in np.atleast_1d(axes))
+    fig.suptitle(f"IQM and {100 * report['bootstrap']['confidence']:g} % bootstrap interval over seeds",
+                 y=fig.transFigure.inverted().transform((0, titles_top))[1] + 0.08 / fig.get_figheight(),
+                 va="bottom", fontsize="xx-large")
+    return fig
+
+
 def stats_figures(report: dict[str, Any], out: Path) -> tuple[list[Path], dict[str, Any]]:
-    """iqm_intervals.png (rliable's interval plot: each learner's IQM and interval per score) and
-    performance_profiles.png (the fraction of seeds above each threshold, with bootstrap bands, of
-    the final return and the walking rate); (paths, the profiles' numbers)."""
+    """iqm_intervals.png (`interval_figure`) and performance_profiles.png (the fraction of seeds
+    above each threshold, with bootstrap bands, of the final return and the walking rate);
+    (paths, the profiles' numbers)."""
     from retd3_jax import stats
 
     plt = pyplot()  # before rliable's plot_utils imports pyplot: the Agg backend
     from rliable import plot_utils
 
     learners = report["learners"]
-    shown = [m for m in SEED_METRICS if all(m.key in e["iqm"] for e in learners.values())]
-    points = {label: np.array([e["iqm"][m.key].point for m in shown]) for label, e in learners.items()}
-    intervals = {label: np.array([[e["iqm"][m.key].low for m in shown], [e["iqm"][m.key].high for m in shown]])
-                 for label, e in learners.items()}
-    fig, _ = plot_utils.plot_interval_estimates(points, intervals, [m.title for m in shown], algorithms=list(learners),
-                                                xlabel="", subfigure_width=4.0, row_height=0.5)
-    fig.suptitle(f"IQM and {100 * report['bootstrap']['confidence']:g} % bootstrap interval over seeds", y=1.08)
+    shown = _shared_metrics(learners)
+    fig = interval_figure(report)
     paths = [out / "iqm_intervals.png"]
     fig.savefig(paths[0], dpi=100, bbox_inches="tight")
     plt.close(fig)

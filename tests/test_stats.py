@@ -150,3 +150,26 @@ def test_bad_scores_are_refused_naming_the_learner(scores, message):
 def test_bad_bootstrap_settings_are_refused(kwargs, message):
     with pytest.raises(ValueError, match=message):
         stats.Bootstrap(**kwargs)
+
+
+def test_the_interval_figure_keeps_its_title_and_tick_labels_apart():
+    import matplotlib.pyplot as plt
+
+    from retd3_jax import figures
+
+    # the scales of the default command's 10-seed runs: returns ~1000-1300, rates 0-1, steps ~2e6-5e6
+    per_metric = {"final_return": [(1066, 988, 1111), (1104, 1042, 1149), (1290, 1287, 1293)],
+                  "walking_rate": [(0.0, 0.0, 0.02), (0.09, 0.01, 0.32), (1.0, 1.0, 1.0)],
+                  "steps_to_walk": [(5.25e6, 5.2e6, 5.25e6)] * 2 + [(2.05e6, 1.88e6, 2.29e6)]}
+    learners = {label: {"iqm": {k: stats.Estimate(*v[i]) for k, v in per_metric.items()}}
+                for i, label in enumerate(["RE-TD3", "TD3", "PPO"])}
+    fig = figures.interval_figure({"learners": learners, "bootstrap": {"confidence": 0.95}})
+    fig.canvas.draw()
+    renderer = fig.canvas.get_renderer()
+    axes = fig.axes
+    assert [ax.get_title() for ax in axes] == [m.title for m in figures.SEED_METRICS]
+    (suptitle,) = [t.get_window_extent(renderer) for t in fig.texts if t.get_text().startswith("IQM and 95 %")]
+    assert all(suptitle.y0 >= ax.title.get_window_extent(renderer).y1 for ax in axes)
+    for left, right in zip(axes, axes[1:]):  # each panel with its drawn tick labels clear of the next
+        assert left.get_tightbbox(renderer).x1 < right.get_tightbbox(renderer).x0
+    plt.close(fig)
