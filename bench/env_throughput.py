@@ -1,11 +1,17 @@
 """Env throughput: `LaikagoWalk` (wrapped for training, auto-reset included) against raw `mjx.step`.
 
-Both run side by side at each batch size, on the same MJCF (`robot.SCENE_XML`, timestep
-`robot.SIM_DT`) and with the same `robot.SUBSTEPS` physics steps per control step:
+Both run side by side at each batch size, on the same MjModel (the env's: `robot.SCENE_XML`,
+timestep `robot.SIM_DT`, with the terrain's geoms when `--env-config` sets one) and with the same
+physics steps per control step (`robot.SUBSTEPS` unless `--env-config` changes `n_substeps`):
 
-  env  `wrap_for_training(make("LaikagoWalk"), episode_length)`: vmap -> episode limit -> final obs
-       -> auto-reset; actions random in [-1, 1] (or zero), drawn inside the scan.
+  env  `wrap_for_training(make("LaikagoWalk", **ENV_CONFIG), episode_length)`: vmap -> episode
+       limit -> final obs -> auto-reset; actions random in [-1, 1] (or zero), drawn inside the scan.
   raw  `jax.vmap` of `SUBSTEPS` x `mjx.step` with ctrl held at the reset pose; nothing else.
+
+`--env-config JSON` overrides the LaikagoWalk config as train.py's flag of that name does (groups
+as objects, docs/terrain.md): the env, the raw column and the env-step ablations then run that
+env, e.g. a terrain, so its cost is read against a flat run of the same command (rough terrain's
+env control steps/s over flat's at 4096 envs). The solver variants always step the shipped scene.
 
 Timing: every function is lowered and AOT-compiled once (compile time reported; `--compile-workers`
 compiles several at once in threads), run once as warm-up, then timed `--repeats` times with
@@ -22,6 +28,8 @@ of the env step at N envs to locate an env/raw gap.
 
   python -m bench.env_throughput --num-envs 1024 4096 16384 --steps 100 --repeats 5 --json out.json
   python -m bench.env_throughput --num-envs 8 --steps 5 --repeats 1 --fast-compile --json t.json  # CPU, toy size
+  python -m bench.env_throughput --num-envs 4096 --json rough.json \
+      --env-config '{"terrain": {"kind": "rough", "rough": {"relief": 0.05}}}'
 
 The results table is printed last; the JSON is rewritten after every measurement, so a run cut off
 still leaves what it had.
@@ -97,6 +105,7 @@ def describe_model(m: mujoco.MjModel) -> dict[str, Any]:
         "ls_iterations": int(m.opt.ls_iterations),
         "limited_joints": int(np.sum(m.jnt_limited)),
         "timestep": float(m.opt.timestep),
+        "heightfields": int(m.nhfield),
     }
 
 
@@ -200,19 +209,19 @@ class _PhysicsOnlyEnv(laikago_module.LaikagoWalk):
         return state.replace(pipeline_state=data, reward=energy)
 
 
-def ablation_envs(episode_length: int) -> dict[str, Any]:
+def ablation_envs(episode_length: int, env_config: dict[str, Any]) -> dict[str, Any]:
     """Batched envs whose step takes the fully wrapped state (extra info keys just ride along)."""
     from brax.envs.wrappers.training import VmapWrapper
 
     return {
-        "env_vmap_only (no episode/final-obs/auto-reset wrappers)": VmapWrapper(envs.make("LaikagoWalk")),
+        "env_vmap_only (no episode/final-obs/auto-reset wrappers)": VmapWrapper(envs.make("LaikagoWalk", **env_config)),
         # A new start state per episode (FreshResetWrapper) resets every env at every step; the
         # gap to the default (Brax's auto-reset, fixed starts) is what that costs.
-        "env_fresh_starts (FreshResetWrapper)": envs.wrap_for_training(envs.make("LaikagoWalk"), episode_length,
-                                                                       start_states="fresh"),
-        "env_no_nonfinite_guard": envs.wrap_for_training(_NoGuardEnv(), episode_length),
-        "env_no_observation": envs.wrap_for_training(_NoObsEnv(), episode_length),
-        "physics_energy_only (vmap, generator ctrl)": VmapWrapper(_PhysicsOnlyEnv()),
+        "env_fresh_starts (FreshResetWrapper)": envs.wrap_for_training(envs.make("LaikagoWalk", **env_config),
+                                                                       episode_length, start_states="fresh"),
+        "env_no_nonfinite_guard": envs.wrap_for_training(_NoGuardEnv(**env_config), episode_length),
+        "env_no_observation": envs.wrap_for_training(_NoObsEnv(**env_config), episode_length),
+        "physics_energy_only (vmap, generator ctrl)": VmapWrapper(_PhysicsOnlyEnv(**env_config)),
     }
 
 
@@ -294,17 +303,38 @@ def parse_args(argv):
     p.add_argument("--compile-workers", type=int, default=1, help="threads compiling at once")
     p.add_argument("--fast-compile", action="store_true",
                    help="XLA backend optimization level 0 (toy runs on the CPU: quicker compile, slower code)")
+    p.add_argument("--env-config", default=None, metavar="JSON",
+                   help="LaikagoWalk config overrides as a JSON object, e.g. a terrain (docs/terrain.md)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
     if args.steps <= 0 or args.repeats <= 0 or min(args.num_envs) <= 0:
         p.error("--steps, --repeats and --num-envs must be positive")
+    args.env_config = parse_env_config(p, args.env_config)
     return args
+
+
+def parse_env_config(p: argparse.ArgumentParser, text: str | None) -> dict[str, Any]:
+    """--env-config as LaikagoWalk overrides, checked by the config's own validation."""
+    if text is None:
+        return {}
+    try:
+        overrides = json.loads(text)
+    except json.JSONDecodeError as e:
+        p.error(f"--env-config: not JSON ({e})")
+    if not isinstance(overrides, dict):
+        p.error(f"--env-config: want a JSON object of LaikagoWalk config keys, got {text!r}")
+    try:
+        envs.resolved_config(**overrides)
+    except (KeyError, ValueError, TypeError) as e:
+        p.error(f"--env-config: {e.args[0] if e.args else e}")
+    return overrides
 
 
 def main(argv=None) -> dict[str, Any]:
     args = parse_args(argv)
-    substeps = robot.SUBSTEPS
+    base_env = envs.make("LaikagoWalk", **args.env_config)
+    substeps = int(base_env.config.n_substeps)
     dev = jax.devices()[0]
     report: dict[str, Any] = {
         "meta": {
@@ -315,7 +345,8 @@ def main(argv=None) -> dict[str, Any]:
             "cpu_count": os.cpu_count(),
             **versions(),
             "substeps": substeps,
-            "sim_dt": robot.SIM_DT,
+            "sim_dt": float(base_env.config.sim_dt),
+            "env_config": args.env_config,
             "steps": args.steps,
             "repeats": args.repeats,
             "actions": args.actions,
@@ -338,10 +369,10 @@ def main(argv=None) -> dict[str, Any]:
         print(msg, flush=True)
 
     log(f"device {dev.device_kind} ({dev.platform}), jax {jax.__version__}, "
-        f"{substeps} substeps x {robot.SIM_DT} s, {args.steps} control steps per call, {args.repeats} repeats")
+        f"{substeps} substeps x {base_env.config.sim_dt} s, {args.steps} control steps per call, {args.repeats} repeats")
 
-    env = envs.wrap_for_training(envs.make("LaikagoWalk"), args.episode_length)
-    base_model = load_model()
+    env = envs.wrap_for_training(base_env, args.episode_length)
+    base_model = base_env.mj_model  # the env's model, terrain included: raw steps the same physics
     base_mx = mjx.put_model(base_model, impl="jax")
     report["meta"]["model"] = describe_model(base_model)
     env_rollout = make_env_rollout(env, args.steps, args.actions)
@@ -398,7 +429,7 @@ def main(argv=None) -> dict[str, Any]:
                                    (jax.eval_shape(init, keys),), donate=(0,))
         return new
 
-    ablations = ablation_envs(args.episode_length) if args.profile_envs else {}
+    ablations = ablation_envs(args.episode_length, args.env_config) if args.profile_envs else {}
 
     def build_profile():
         new = {}
@@ -528,7 +559,8 @@ def print_tables(report):
           f"mjx {meta['mujoco-mjx']}, brax {meta['brax']}; {meta['substeps']} substeps/control step; "
           f"{meta['steps']} steps x {meta['repeats']} repeats; actions {meta['actions']}; "
           f"compile {meta['compile_total_s']:.1f} s total ({meta['compile_workers']} worker(s)"
-          f"{', XLA opt level 0' if meta['fast_compile'] else ''})")
+          f"{', XLA opt level 0' if meta['fast_compile'] else ''})"
+          + (f"; env config {json.dumps(meta['env_config'])}" if meta.get("env_config") else ""))
     _print_table(["envs", "env ctrl steps/s", "raw ctrl steps/s", "env/raw", "env compile s", "raw compile s", "peak GiB"],
                  report["results"], lambda r: [
                      r["num_envs"], _fmt_rate(r["env"]["control_steps_per_s"]), _fmt_rate(r["raw"]["control_steps_per_s"]),

@@ -54,6 +54,29 @@ def test_env_throughput_toy_cpu(tmp_path, capsys):
     assert table[-1].startswith(f"| {batch} |")  # the table is printed last
 
 
+def test_env_throughput_on_a_terrain_from_env_config_toy_cpu(tmp_path, capsys):
+    out = tmp_path / "rough.json"
+    rough = {"terrain": {"kind": "rough", "rough": {"relief": 0.05}}}
+    env_throughput.main(["--num-envs", "4", "--steps", "3", "--repeats", "1", "--fast-compile",
+                         "--env-config", json.dumps(rough), "--json", str(out)])
+    report = json.loads(out.read_text())
+    assert report["meta"]["env_config"] == rough
+    flat = env_throughput.describe_model(env_throughput.load_model())
+    # env and raw both step the terrain's model: the shipped scene plus a heightfield
+    assert report["meta"]["model"]["heightfields"] == 1 and flat["heightfields"] == 0
+    (row,) = report["results"]
+    assert "error" not in row, row.get("error")
+    assert _positive(row["env"]["control_steps_per_s"]) and _positive(row["raw"]["control_steps_per_s"])
+    assert row["env_nonfinite_last_step"] == 0.0
+    capsys.readouterr()
+    for bad, says in (("[1]", "JSON object"), ('{"terain": {}}', "'terain'"), ("{not json", "not JSON"),
+                      ('{"terrain": {"kind": "rough", "rough": {"relief": -1}}}', "terrain.rough.relief")):
+        with pytest.raises(SystemExit):
+            env_throughput.parse_args(["--env-config", bad])
+        err = capsys.readouterr().err
+        assert "--env-config" in err and says in err, err
+
+
 def test_pybullet_versus_mjx_throughput_toy_cpu(tmp_path):
     from bench import pybullet_throughput
 
