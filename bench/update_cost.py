@@ -19,7 +19,6 @@ Runs on the CPU at toy size in the tests; its numbers mean something only on the
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import re
 import time
