@@ -22,6 +22,7 @@ from typing import Any, Iterable, Sequence
 import numpy as np
 
 from retd3_jax import robot
+from retd3_jax.envs import walking
 
 CONVERGE_TOLERANCE = 0.10  # steps to converge: within 10% of the final evaluation return from then on
 
@@ -427,9 +428,6 @@ def bar_figures(rows: Sequence[dict[str, Any]], out: Path, data: dict[str, Any],
 # ------------------------------------------------------------------------------------------------
 
 WALKING_RATE = "eval_walking_rate"  # per seed and evaluation: the fraction of its episodes that walk
-# A seed walks once at least this fraction of its evaluation episodes meets the walking standard;
-# its env steps to walk are those of the first evaluation at which it does.
-WALKING_RATE_TO_WALK = 0.9
 PROFILE_TAUS = 51  # thresholds per performance profile
 
 
@@ -454,7 +452,7 @@ def seed_scores(run: Run) -> dict[str, np.ndarray]:
     """Per-seed scores of a finished run, in the order of `run.seeds`: final_return (the final
     evaluation, summary.json), walking_rate (the final evaluation's eval_walking_rate) and
     steps_to_walk (env steps of the seed's first evaluation with eval_walking_rate >=
-    WALKING_RATE_TO_WALK; stats.NEVER if none had). The last two only for runs that record
+    walking.WALKING_RATE_TO_WALK; stats.NEVER if none had). The last two only for runs that record
     eval_walking_rate."""
     from retd3_jax import stats
 
@@ -470,7 +468,7 @@ def seed_scores(run: Run) -> dict[str, np.ndarray]:
         if not mine:
             return out
         rates.append(mine.get(final_steps, math.nan))
-        steps_to_walk.append(stats.first_reaching(list(mine), list(mine.values()), WALKING_RATE_TO_WALK))
+        steps_to_walk.append(stats.first_reaching(list(mine), list(mine.values()), walking.WALKING_RATE_TO_WALK))
     if not np.isnan(rates).any():
         out["walking_rate"] = np.array(rates)
     out["steps_to_walk"] = np.array(steps_to_walk)
@@ -520,7 +518,7 @@ def stats_report(runs: Sequence[Run], bootstrap=None, reference: str | None = No
             names = list(have)
             pairs[m.key] = [stats.verdict(a, have[a], b, have[b], bootstrap, m.higher_is_better)
                             for i, a in enumerate(names) for b in names[i + 1:]]
-    return {"bootstrap": bootstrap.as_dict(), "reference": reference, "walking_rate_to_walk": WALKING_RATE_TO_WALK,
+    return {"bootstrap": bootstrap.as_dict(), "reference": reference, "walking_rate_to_walk": walking.WALKING_RATE_TO_WALK,
             "metrics": [dataclasses.asdict(m) for m in SEED_METRICS], "learners": learners,
             "improvement": improvement, "pairs": pairs}
 
@@ -586,30 +584,55 @@ def stats_markdown(report: dict[str, Any]) -> str:
         f"bootstrap seed {b['seed']}). Final evaluation return: summary.json. Walking rate: the final "
         f"evaluation's {WALKING_RATE}, the fraction of the seed's evaluation episodes that meet the walking "
         f"standard. Env steps to walk: the first evaluation (metrics.csv) with {WALKING_RATE} >= "
-        f"{WALKING_RATE_TO_WALK:g}; in brackets the seeds that got there. A seed that never did counts as "
+        f"{walking.WALKING_RATE_TO_WALK:g}; in brackets the seeds that got there. A seed that never did counts as "
         "its run's env steps in the IQM (so an IQM marked ≥ is a lower bound) and as worse than any time "
         "in P(learner > reference). n/a: the run records no walking rate.",
     ]
     return "\n".join(lines) + "\n"
 
 
+def _shared_metrics(learners: dict[str, Any]) -> list[SeedMetric]:
+    """The SEED_METRICS every learner of a `stats_report` has an IQM of."""
+    return [m for m in SEED_METRICS if all(m.key in e["iqm"] for e in learners.values())]
+
+
+def interval_figure(report: dict[str, Any]):
+    """rliable's interval plot of `stats_report`: each learner's IQM and interval, one panel per
+    score every learner has; the open matplotlib figure."""
+    pyplot()  # before rliable's plot_utils imports pyplot: the Agg backend
+    from rliable import plot_utils
+
+    learners = report["learners"]
+    shown = _shared_metrics(learners)
+    points = {label: np.array([e["iqm"][m.key].point for m in shown]) for label, e in learners.items()}
+    intervals = {label: np.array([[e["iqm"][m.key].low for m in shown], [e["iqm"][m.key].high for m in shown]])
+                 for label, e in learners.items()}
+    # wspace: room between panels for the tick labels at their edges (rliable's 0.11 lets a
+    # panel's last label run into the next one's first).
+    fig, axes = plot_utils.plot_interval_estimates(points, intervals, [m.title for m in shown],
+                                                   algorithms=list(learners), xlabel="", subfigure_width=4.0,
+                                                   row_height=0.5, wspace=0.3)
+    # Above the panels' titles, wherever their size puts them in a figure only a few rows high.
+    renderer = fig.canvas.get_renderer()
+    titles_top = max(ax.title.get_window_extent(renderer).y1 for ax in np.atleast_1d(axes))
+    fig.suptitle(f"IQM and {100 * report['bootstrap']['confidence']:g} % bootstrap interval over seeds",
+                 y=fig.transFigure.inverted().transform((0, titles_top))[1] + 0.08 / fig.get_figheight(),
+                 va="bottom", fontsize="xx-large")
+    return fig
+
+
 def stats_figures(report: dict[str, Any], out: Path) -> tuple[list[Path], dict[str, Any]]:
-    """iqm_intervals.png (rliable's interval plot: each learner's IQM and interval per score) and
-    performance_profiles.png (the fraction of seeds above each threshold, with bootstrap bands, of
-    the final return and the walking rate); (paths, the profiles' numbers)."""
+    """iqm_intervals.png (`interval_figure`) and performance_profiles.png (the fraction of seeds
+    above each threshold, with bootstrap bands, of the final return and the walking rate);
+    (paths, the profiles' numbers)."""
     from retd3_jax import stats
 
     plt = pyplot()  # before rliable's plot_utils imports pyplot: the Agg backend
     from rliable import plot_utils
 
     learners = report["learners"]
-    shown = [m for m in SEED_METRICS if all(m.key in e["iqm"] for e in learners.values())]
-    points = {label: np.array([e["iqm"][m.key].point for m in shown]) for label, e in learners.items()}
-    intervals = {label: np.array([[e["iqm"][m.key].low for m in shown], [e["iqm"][m.key].high for m in shown]])
-                 for label, e in learners.items()}
-    fig, _ = plot_utils.plot_interval_estimates(points, intervals, [m.title for m in shown], algorithms=list(learners),
-                                                xlabel="", subfigure_width=4.0, row_height=0.5)
-    fig.suptitle(f"IQM and {100 * report['bootstrap']['confidence']:g} % bootstrap interval over seeds", y=1.08)
+    shown = _shared_metrics(learners)
+    fig = interval_figure(report)
     paths = [out / "iqm_intervals.png"]
     fig.savefig(paths[0], dpi=100, bbox_inches="tight")
     plt.close(fig)
@@ -746,11 +769,9 @@ def metrics_path(source: str | Path) -> Path:
 
 def evaluation_series(sources: Sequence[str | Path]) -> dict[str, Any]:
     """Every evaluation in `sources`' metrics, grouped by env steps: mean and population std of the
-    return over seeds, and how many seeds walked (`eval_walking_rate` >= WALKING_RATE_TO_WALK,
-    `retd3_jax.envs.walking`). The seeds of different sources are different agents even where
+    return over seeds, and how many seeds walked (`eval_walking_rate` >=
+    `retd3_jax.envs.walking.WALKING_RATE_TO_WALK`). The seeds of different sources are different agents even where
     their numbers coincide (two runs of seed 0)."""
-    from retd3_jax.envs import walking
-
     required = ("env_steps", "seed", "eval_return", "eval_walking_rate")
     paths = [metrics_path(s) for s in sources]
     by_steps: dict[int, list[tuple[int, int, float, float]]] = {}

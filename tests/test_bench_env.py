@@ -54,6 +54,29 @@ def test_env_throughput_toy_cpu(tmp_path, capsys):
     assert table[-1].startswith(f"| {batch} |")  # the table is printed last
 
 
+def test_env_throughput_on_a_terrain_from_env_config_toy_cpu(tmp_path, capsys):
+    out = tmp_path / "rough.json"
+    rough = {"terrain": {"kind": "rough", "rough": {"relief": 0.05}}}
+    env_throughput.main(["--num-envs", "4", "--steps", "3", "--repeats", "1", "--fast-compile",
+                         "--env-config", json.dumps(rough), "--json", str(out)])
+    report = json.loads(out.read_text())
+    assert report["meta"]["env_config"] == rough
+    flat = env_throughput.describe_model(env_throughput.load_model())
+    # env and raw both step the terrain's model: the shipped scene plus a heightfield
+    assert report["meta"]["model"]["heightfields"] == 1 and flat["heightfields"] == 0
+    (row,) = report["results"]
+    assert "error" not in row, row.get("error")
+    assert _positive(row["env"]["control_steps_per_s"]) and _positive(row["raw"]["control_steps_per_s"])
+    assert row["env_nonfinite_last_step"] == 0.0
+    capsys.readouterr()
+    for bad, says in (("[1]", "JSON object"), ('{"terain": {}}', "'terain'"), ("{not json", "not JSON"),
+                      ('{"terrain": {"kind": "rough", "rough": {"relief": -1}}}', "terrain.rough.relief")):
+        with pytest.raises(SystemExit):
+            env_throughput.parse_args(["--env-config", bad])
+        err = capsys.readouterr().err
+        assert "--env-config" in err and says in err, err
+
+
 def test_pybullet_versus_mjx_throughput_toy_cpu(tmp_path):
     from bench import pybullet_throughput
 
@@ -109,9 +132,8 @@ def test_our_evaluation_of_a_peer_runs_train_py_episodes_with_the_peers_actions(
     from bench import brax_peer
     from retd3_jax import envs
     from retd3_jax.agents import off_policy
+    from retd3_jax.evaluation import eval_summary, evaluation_key, make_evaluate
 
-    make_evaluate, evaluation_key, _, _ = brax_peer._evaluation_api()
-    module = __import__(make_evaluate.__module__, fromlist=["act_deterministic"])
     env = envs.make("LaikagoWalk", episode_length=5)
     agent = off_policy.init_agent(jax.random.PRNGKey(0), env.observation_size, env.action_size,
                                   off_policy.AgentConfig(hidden=(8, 8)))
@@ -127,8 +149,11 @@ def test_our_evaluation_of_a_peer_runs_train_py_episodes_with_the_peers_actions(
     assert traced == [(env.observation_size,)]  # the episodes took their actions from it (one obs per episode)
     for a, b in zip(jax.tree.leaves(ours), jax.tree.leaves(peer)):  # the very episodes train.py's evaluation runs
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
-    assert module.act_deterministic is off_policy.act_deterministic  # put back after tracing
+
+    # the row OurEvaluation.run_evaluation writes, as train.py's metrics.csv has it for one seed
     row = brax_peer.walking_summary(peer, 5)
+    (train_row,) = eval_summary(jax.tree.map(lambda x: x[None], ours), 5)
+    assert row == pytest.approx(train_row) and set(row) == set(train_row)
     assert row["eval_return"] == pytest.approx(float(np.mean(peer.returns))) and row["eval_length"] == 5.0
     assert row["eval_walking_rate"] == 0.0  # 5 steps walk nowhere
 
