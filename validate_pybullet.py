@@ -1,5 +1,5 @@
 #!/usr/bin/env python
-"""Replay an exported policy in PyBullet and in the MJX env, and print the sim-to-sim gap (issue #5).
+"""Replay a policy in PyBullet and in the MJX env: each episode's walking verdict in both, and the gap.
 
     python validate_pybullet.py --policy RUN_DIR_OR_POLICY_FILE [--episodes K] [--steps 600] [--seed S]
                                 [--json OUT.json] [--plot OUT.png] [--gui] [--frames DIR] [--no-mjx]
@@ -12,7 +12,10 @@ angles, so the two simulators are compared from the same state. Both run the env
 was trained with (action scale, generator, reward, termination, init noise); its spec must equal
 what this code builds from that config (`policy_file.task_spec`) in every entry that defines what an
 action means, so other robot constants or a spec that contradicts its config are refused.
-docs/sim2sim.md has the measured gap.
+Every episode is judged in each simulator by the task's walking standard (`retd3_jax.envs.walking`,
+episodes of the config's episode_length); the report gives each simulator's walking rate, the
+fraction of episodes on which the two give the same verdict, and the forward-speed gap
+|v_pybullet - v_mjx| / v_mjx (mean over episodes). docs/sim2sim.md has the measured gap.
 
 Exit status: 0 on success, 2 for a missing, unreadable or mismatched policy (or bad arguments), 1 if
 a simulator fails.
@@ -21,6 +24,7 @@ a simulator fails.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
 import os
@@ -32,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from retd3_jax import policy_file, robot
+from retd3_jax.envs import walking
 from retd3_jax.pybullet_sim import METRIC_NAMES, LaikagoBullet, run_episode, summarize
 
 SIMS = ("pybullet", "mjx")
@@ -39,6 +44,7 @@ SIMS = ("pybullet", "mjx")
 # Rows of the terminal table: (summary key, label, format).
 TABLE_ROWS = (
     ("survived", "survived (episodes)", None),
+    ("walks", "walks (episodes)", None),
     ("steps", "steps", "{:.1f}"),
     ("return", "return", "{:.2f}"),
     ("reward_velocity", "  velocity term", "{:.2f}"),
@@ -193,6 +199,7 @@ def validate(
         log(f"  compiled in {mjx.compile():.1f} s")
     bullet = LaikagoBullet(env_config, gui=gui)
     dt = bullet.dt
+    standard = walking.WALKING_STANDARD.for_length(env_config.get("episode_length", robot.EPISODE_STEPS))
     report: dict[str, Any] = {"episodes": []}
     try:
         for k in range(episodes):
@@ -213,14 +220,16 @@ def validate(
 
             log(f"episode {k + 1}/{episodes} (seed {ep_seed})")
             trace, wall = run_episode(lambda: bullet.reset(joint_angles=joints), bullet.step, policy, steps, on_step)
-            record["pybullet"] = summarize(trace, dt, steps)
+            record["pybullet"] = _judged(summarize(trace, dt, steps), standard)
             record["traces"] = {"pybullet": _trace_subset(trace)}
             log(_fmt_line("pybullet", record["pybullet"], wall))
             if run_mjx:
                 trace, wall = run_episode(lambda: mjx.reset(ep_seed), mjx.step, policy, steps)
-                record["mjx"] = summarize(trace, mjx.dt, steps)
+                record["mjx"] = _judged(summarize(trace, mjx.dt, steps), standard)
                 record["traces"]["mjx"] = _trace_subset(trace)
                 record["gap"] = _gap(record["pybullet"], record["mjx"])
+                record["gap"]["forward_speed_rel"] = _speed_gap(record["pybullet"], record["mjx"])
+                record["same_verdict"] = record["pybullet"]["walks"] == record["mjx"]["walks"]
                 log(_fmt_line("mjx", record["mjx"], wall))
             report["episodes"].append(record)
     finally:
@@ -229,8 +238,37 @@ def validate(
     report["mean"] = {s: _mean([e[s] for e in report["episodes"]]) for s in sims}
     if "mjx" in report["mean"]:
         report["mean"]["gap"] = _gap(report["mean"]["pybullet"], report["mean"]["mjx"])
+    report["walking"] = _walking_summary(report["episodes"], sims, standard)
     report["control_dt"] = dt
     return report
+
+
+def _judged(summary: dict[str, Any], standard: walking.WalkingStandard) -> dict[str, Any]:
+    """The episode's summary with its verdict under `standard` added as "walks"."""
+    summary["walks"] = walking.episode_walks(
+        summary["steps"], summary["forward_distance"], summary["y_max_abs"], summary["com_band"], standard)
+    return summary
+
+
+def _speed_gap(pybullet: dict[str, Any], mjx: dict[str, Any]) -> float:
+    """|v_pybullet - v_mjx| / v_mjx of one episode (NaN where MJX made no forward progress)."""
+    v_mjx = float(mjx["forward_speed"])
+    return abs(float(pybullet["forward_speed"]) - v_mjx) / abs(v_mjx) if v_mjx != 0 else float("nan")
+
+
+def _walking_summary(episodes: list[dict[str, Any]], sims: list[str], standard: walking.WalkingStandard) -> dict[str, Any]:
+    """Walking rate per simulator, and with both the fraction of episodes judged alike and the mean
+    relative forward-speed gap."""
+    out: dict[str, Any] = {
+        "standard": dataclasses.asdict(standard),
+        "rate": {s: float(walking.walking_rate([e[s]["walks"] for e in episodes])) for s in sims},
+    }
+    out["seed_walks"] = {s: walking.seed_walks(out["rate"][s]) for s in sims}
+    if len(sims) == 2:
+        out["same_verdict"] = float(np.mean([e["same_verdict"] for e in episodes]))
+        gaps = np.array([e["gap"]["forward_speed_rel"] for e in episodes], dtype=np.float64)
+        out["forward_speed_gap"] = float(np.nanmean(gaps)) if np.isfinite(gaps).any() else float("nan")
+    return out
 
 
 def _trace_subset(trace: dict[str, list[float]]) -> dict[str, list[float]]:
@@ -264,8 +302,8 @@ def format_table(report: dict[str, Any]) -> str:
         head += f"{'gap (PB-MJX)':>14s}{'rel':>8s}"
     lines = [head, "-" * len(head)]
     for key, label, fmt in TABLE_ROWS:
-        if key == "survived":
-            vals = [sum(e[s]["survived"] for e in eps) for s in sims]
+        if fmt is None:  # a count of episodes
+            vals = [sum(e[s][key] for e in eps) for s in sims]
             row = f"{label:26s}" + "".join(f"{f'{v}/{len(eps)}':>12s}" for v in vals)
             if len(sims) == 2:
                 row += f"{vals[0] - vals[1]:>+14d}"
@@ -278,6 +316,11 @@ def format_table(report: dict[str, Any]) -> str:
             rel = f"{100 * gap / abs(vals[1]):+.1f}%" if abs(vals[1]) > 1e-9 else "-"
             row += f"{fmt.format(gap) if gap < 0 else '+' + fmt.format(gap):>14s}{rel:>8s}"
         lines.append(row)
+    if len(sims) == 2:
+        w = report["walking"]
+        lines.append(f"same walking verdict in both: {sum(e['same_verdict'] for e in eps)}/{len(eps)} episodes "
+                     f"({100 * w['same_verdict']:.0f} %)")
+        lines.append(f"forward-speed gap |PB - MJX| / MJX: {100 * w['forward_speed_gap']:.1f} % (mean over episodes)")
     falls = [(e["episode"], s, e[s]["fell_at_step"]) for e in eps for s in sims if not e[s]["survived"]]
     if falls:
         lines.append("falls: " + ", ".join(f"episode {k} {s} at step {t}" for k, s, t in falls))
