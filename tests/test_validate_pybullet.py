@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from retd3_jax import policy_file, robot
+from retd3_jax.envs import walking
 from retd3_jax.envs.laikago import default_config
 from retd3_jax.pybullet_sim import LaikagoBullet, zero_actor_params
 
@@ -36,6 +37,8 @@ TOL_COM_MEAN = 0.008  # m
 TOL_COM_BAND = 0.008  # m
 TOL_ENERGY_REL = 0.45
 TOL_RETURN_REL = 0.10
+# `python train.py --algo ppo --num-envs 512` at 5M env steps, seed 0 (tests/test_walking.py).
+DEFAULT_POLICY = ROOT / "tests" / "data" / "default_policy.npz"
 
 
 def _load_validator():
@@ -152,6 +155,14 @@ def test_zero_residual_gait_agrees_between_simulators(mjx, zero_policy, env_conf
         assert abs(gap["com_band"]) < TOL_COM_BAND, where
         assert abs(gap["energy_per_step"]) < TOL_ENERGY_REL * mj["energy_per_step"], where
         assert abs(gap["return"]) < TOL_RETURN_REL * abs(mj["return"]), where
+    # 300 steps are not the whole episode (and the bare generator's gait fails the standard anyway):
+    # no episode walks in either simulator, so they agree on every verdict.
+    assert not any(e[s]["walks"] for e in report["episodes"] for s in ("pybullet", "mjx"))
+    assert report["walking"]["rate"] == {"pybullet": 0.0, "mjx": 0.0}
+    assert report["walking"]["same_verdict"] == 1.0
+    speed_gaps = [abs(e["pybullet"]["forward_speed"] - e["mjx"]["forward_speed"]) / e["mjx"]["forward_speed"]
+                  for e in report["episodes"]]
+    assert report["walking"]["forward_speed_gap"] == pytest.approx(np.mean(speed_gaps))
     # The report survives the trip through JSON and the plot renders.
     report["policy"] = str(zero_policy)
     out = tmp_path / "report.json"
@@ -161,6 +172,63 @@ def test_zero_residual_gait_agrees_between_simulators(mjx, zero_policy, env_conf
     assert (tmp_path / "gap.png").stat().st_size > 10_000
     table = vp.format_table(report)
     assert "forward distance" in table and "gap (PB-MJX)" in table
+    assert f"same walking verdict in both: {GAIT_SEEDS}/{GAIT_SEEDS} episodes (100 %)" in table
+    assert f"walks (episodes){'0/' + str(GAIT_SEEDS):>22s}" in table
+
+
+def _summary(**changes):
+    """An episode summary exactly at the walking standard's thresholds (it walks), with `changes`."""
+    std = walking.WALKING_STANDARD
+    base = dict(steps=std.episode_length, forward_distance=std.min_forward_distance, y_max_abs=std.max_y_deviation,
+                com_band=std.max_com_band, forward_speed=1.0)
+    return {**base, **changes}
+
+
+def test_each_episode_is_judged_by_the_tasks_standard():
+    std = walking.WALKING_STANDARD
+    assert vp._judged(_summary(), std)["walks"]
+    for key, beyond in (("steps", std.episode_length - 1), ("forward_distance", std.min_forward_distance - 0.01),
+                        ("y_max_abs", std.max_y_deviation + 0.01), ("com_band", std.max_com_band + 0.001),
+                        ("com_band", float("nan"))):
+        assert not vp._judged(_summary(**{key: beyond}), std)["walks"], key
+    # An env configured with longer episodes needs the whole of them.
+    assert not vp._judged(_summary(), std.for_length(std.episode_length + 1))["walks"]
+
+
+def test_walking_summary_counts_rates_agreement_and_speed_gap():
+    std = walking.WALKING_STANDARD
+    pairs = [  # (pybullet, mjx) summaries of four episodes
+        (_summary(forward_speed=0.9), _summary(forward_speed=1.0)),  # both walk, 10 % slower in PyBullet
+        (_summary(y_max_abs=0.5, forward_speed=1.2), _summary(forward_speed=1.0)),  # drifts in PyBullet only
+        (_summary(steps=100, forward_speed=0.1), _summary(steps=100, forward_speed=0.2)),  # falls in both
+        (_summary(forward_speed=0.3), _summary(com_band=0.1, forward_speed=0.0)),  # MJX made no progress
+    ]
+    episodes = []
+    for pb, mj in pairs:
+        pb, mj = vp._judged(pb, std), vp._judged(mj, std)
+        episodes.append({"pybullet": pb, "mjx": mj, "same_verdict": pb["walks"] == mj["walks"],
+                         "gap": {"forward_speed_rel": vp._speed_gap(pb, mj)}})
+    out = vp._walking_summary(episodes, ["pybullet", "mjx"], std)
+    assert out["rate"] == {"pybullet": 0.5, "mjx": 0.5}
+    assert out["seed_walks"] == {"pybullet": False, "mjx": False}
+    assert out["same_verdict"] == 0.5  # episodes 0 and 2
+    assert np.isnan(episodes[3]["gap"]["forward_speed_rel"])
+    assert out["forward_speed_gap"] == pytest.approx((0.1 + 0.2 + 0.5) / 3)  # NaN left out
+    assert out["standard"]["min_forward_distance"] == std.min_forward_distance
+    only_pybullet = vp._walking_summary(episodes, ["pybullet"], std)
+    assert "same_verdict" not in only_pybullet and only_pybullet["rate"] == {"pybullet": 0.5}
+
+
+@pytest.mark.slow
+@pytest.mark.skipif(not DEFAULT_POLICY.is_file(), reason=f"no trained default policy at {DEFAULT_POLICY}")
+def test_a_trained_default_policy_walks_in_both_simulators():
+    policy, config = vp.load_policy(DEFAULT_POLICY)
+    report = vp.validate(policy, config, episodes=1, seed=0, log=lambda s: None)
+    (episode,) = report["episodes"]
+    assert episode["pybullet"]["walks"] and episode["mjx"]["walks"], episode
+    assert report["walking"]["rate"] == {"pybullet": 1.0, "mjx": 1.0} and report["walking"]["same_verdict"] == 1.0
+    # Seed 0 of the replays in docs/sim2sim.md: 1.03 m/s in PyBullet, 1.07 m/s in MJX.
+    assert report["walking"]["forward_speed_gap"] < 0.10
 
 
 def test_main_writes_json_and_plot(mjx, zero_policy, tmp_path, capsys):
@@ -173,6 +241,8 @@ def test_main_writes_json_and_plot(mjx, zero_policy, tmp_path, capsys):
         for key in ("return", "reward_velocity", "reward_orientation", "reward_energy", "survived", "fell_at_step",
                     "forward_distance", "forward_speed", "com_band", "com_mean", "y_max_abs", "energy"):
             assert key in episode[sim], (sim, key)
+        assert episode[sim]["walks"] is False  # 20 steps are not the whole episode
+    assert report["walking"]["rate"] == {"pybullet": 0.0, "mjx": 0.0} and report["walking"]["same_verdict"] == 1.0
     assert plot.stat().st_size > 0
     printed = capsys.readouterr().out
     assert "episode 1/1" in printed and "pybullet" in printed and "mjx" in printed
