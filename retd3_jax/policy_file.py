@@ -129,16 +129,28 @@ def load(path: str | Path) -> NumpyPolicy:
             spec = json.loads(str(f["spec"]))
             n = sum(1 for k in f.files if k.startswith("kernel_"))
             layers = [(f[f"kernel_{i}"], f[f"bias_{i}"]) for i in range(n)]
-    except (OSError, KeyError, ValueError, zipfile.BadZipFile, json.JSONDecodeError) as e:
+    except (OSError, EOFError, KeyError, ValueError, zipfile.BadZipFile, json.JSONDecodeError) as e:  # EOFError: empty
         raise PolicyFileError(f"{path} is not a readable policy file ({type(e).__name__}: {e})") from e
+    if not isinstance(spec, dict):
+        raise PolicyFileError(f"{path}: the spec is not a JSON object")
     if spec.get("format") != FORMAT:
         raise PolicyFileError(f"{path}: format {spec.get('format')!r}, expected {FORMAT!r}")
     if not layers:
         raise PolicyFileError(f"{path}: no layers")
+    for i, (kernel, bias) in enumerate(layers):
+        if kernel.ndim != 2 or bias.shape != kernel.shape[1:]:
+            raise PolicyFileError(f"{path}: layer {i} has kernel {kernel.shape} and bias {bias.shape}; "
+                                  "expected (inputs, outputs) and (outputs,)")
+        if not (np.issubdtype(kernel.dtype, np.floating) and np.issubdtype(bias.dtype, np.floating)):
+            raise PolicyFileError(f"{path}: layer {i} holds {kernel.dtype}/{bias.dtype}, not floating-point weights")
+        bad = int(np.size(kernel) - np.count_nonzero(np.isfinite(kernel)) + np.size(bias) - np.count_nonzero(np.isfinite(bias)))
+        if bad:
+            raise PolicyFileError(f"{path}: layer {i} holds {bad} non-finite weight(s) (NaN or inf); the policy "
+                                  "it was exported from diverged")
     for (k0, _), (k1, _) in zip(layers, layers[1:]):
         if k0.shape[1] != k1.shape[0]:
             raise PolicyFileError(f"{path}: layer shapes do not chain ({k0.shape} then {k1.shape})")
-    if layers[0][0].shape[0] != spec["obs_size"] or layers[-1][0].shape[1] != spec["action_size"]:
+    if layers[0][0].shape[0] != spec.get("obs_size") or layers[-1][0].shape[1] != spec.get("action_size"):
         raise PolicyFileError(f"{path}: weights do not match the spec's obs/action sizes")
     return NumpyPolicy(layers, spec)
 
