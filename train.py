@@ -7,6 +7,17 @@
 
 Writes a run directory (see retd3_jax/rundir.py): config.json, metrics.csv, tb/, checkpoints/,
 policy.npz (for validate_pybullet.py), final_eval.npz, reward_curve.png, summary.json.
+
+Stopping: the first Ctrl-C or SIGTERM stops after the current chunk, keeping its checkpoint,
+metrics and policy.npz; a second Ctrl-C stops at once, keeping the last checkpoint. While
+building or compiling a signal stops the run at once (an XLA compile under way finishes first).
+`--resume RUN_DIR` continues a stopped run; `--resume RUN_DIR --total-steps <its env steps>`
+finishes it there (final evaluation, summary). Besides the periodic checkpoints
+(--checkpoint-every) one is saved at the first chunk end 2 minutes or more after the last.
+
+Exit status: 0 when the run finished; 2 for bad flags, a run directory that cannot be used, or a
+failed write (disk full, read-only folder: after saving what could be saved, said in one line);
+130 after Ctrl-C, 143 after SIGTERM (128 + the signal).
 """
 
 from __future__ import annotations
@@ -134,10 +145,12 @@ def main(argv: list[str] | None = None, started: float | None = None) -> int:
     try:
         summary = runner.run(cfg, run_dir, resume=args.resume is not None, fast_compile=args.fast_compile,
                              started=started)
-    except rundir.RunError as e:
+    except (rundir.RunError, OSError) as e:  # a run directory, checkpoint or disk that fails: one line, not a traceback
         print(f"train.py: error: {e}", file=sys.stderr)
         return 2
-    return 128 + int(summary["signal"]) if summary.get("stopped") else 0  # 130 after Ctrl-C, 143 after SIGTERM
+    if summary.get("stopped"):
+        return 128 + int(summary["signal"])  # 130 after Ctrl-C, 143 after SIGTERM
+    return 0
 
 
 def exit_without_teardown(code: int) -> None:

@@ -117,17 +117,21 @@ def compile_side_by_side(clock: Clock, init, train_chunk, evaluate, keys, eval_k
         clock.mark("evaluation compiled")
         return compiled
 
-    with clock.timed("compile"):
-        lowered_chunk = train_chunk.lower(shapes)
-        clock.mark("chunk lowered")
-        initialised = shapes if sharded else pool.submit(compile_and_run_init)
-        # Opening the log imports TensorBoard's writer: 3-4 s on the H200's host, on the critical
-        # path when it followed the compilation (docs/benchmarks.md, "The launch, step by step").
-        log = pool.submit(opened_log)
-        evaluated = pool.submit(compile_evaluate)
-        pool.submit(side_work)
-        chunk = lowered_chunk.compile(chunk_compiler_options(options))
-        clock.mark("chunk compiled")
+    try:
+        with clock.timed("compile"):
+            lowered_chunk = train_chunk.lower(shapes)
+            clock.mark("chunk lowered")
+            initialised = shapes if sharded else pool.submit(compile_and_run_init)
+            # Opening the log imports TensorBoard's writer: 3-4 s on the H200's host, on the critical
+            # path when it followed the compilation (docs/benchmarks.md, "The launch, step by step").
+            log = pool.submit(opened_log)
+            evaluated = pool.submit(compile_evaluate)
+            pool.submit(side_work)
+            chunk = lowered_chunk.compile(chunk_compiler_options(options))
+            clock.mark("chunk compiled")
+    except BaseException:  # a stop (KeyboardInterrupt) while compiling: start nothing more
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
     pool.shutdown(wait=False)
     return Compiled(chunk, initialised, log, evaluated)
 

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import shutil
 import sys
 from pathlib import Path
@@ -35,6 +36,10 @@ SUMMARY_FILE = "summary.json"
 
 class RunError(RuntimeError):
     """A problem with the run directory, its config or its checkpoints, with a message for the user."""
+
+
+class SaveError(RunError):
+    """A checkpoint that could not be saved (a full disk, a read-only folder)."""
 
 
 def leaf_differences(saved: dict[str, Any], asked: dict[str, Any], prefix: str = "") -> list[str]:
@@ -141,9 +146,22 @@ class Checkpoints:
         return self.manager.latest_step()
 
     def save(self, ts, step: int, host: dict[str, float]) -> None:
+        """RunError in one line if the save fails (a full disk, a read-only folder): orbax's own
+        error runs to hundreds of lines, and its threads log each failed write with a traceback,
+        so its log is silenced while it saves. What a failed save wrote is removed."""
         item = {"state": self._flat(self._tree(ts)), "host": {k: np.float64(v) for k, v in host.items()}}
-        self.manager.save(step, args=self._ocp.args.StandardSave(item), force=True)
-        self.manager.wait_until_finished()
+        absl_log = logging.getLogger("absl")
+        level = absl_log.level
+        absl_log.setLevel(logging.CRITICAL)
+        try:
+            self.manager.save(step, args=self._ocp.args.StandardSave(item), force=True)
+            self.manager.wait_until_finished()
+        except Exception as e:
+            for tmp in Path(self.manager.directory).glob(f"{step}.orbax-checkpoint-tmp*"):
+                shutil.rmtree(tmp, ignore_errors=True)
+            raise SaveError(f"saving checkpoint {step} in {self.manager.directory} failed ({error_line(e)})") from e
+        finally:
+            absl_log.setLevel(level)
 
     def load(self, template_ts, host_template: dict[str, float], hint: str = ""):
         """Read and check the latest checkpoint against the run's shapes (arrays or ShapeDtypeStructs).
@@ -169,7 +187,7 @@ class Checkpoints:
         except Exception as e:  # orbax raises many types for unreadable or mismatched files
             raise RunError(
                 f"checkpoint {step} in {self.manager.directory} is corrupt or does not fit this run's "
-                f"networks/critics/envs ({type(e).__name__}: {str(e).splitlines()[0][:300] if str(e) else ''})"
+                f"networks/critics/envs ({error_line(e)})"
                 + (f"; {hint}" if hint else "")
             ) from e
         return item["state"], step, {k: float(v) for k, v in item["host"].items()}
@@ -195,6 +213,7 @@ class MetricsLog:
     def __init__(self, run_dir: Path, resume_from_step: int | None):
         self.path = run_dir / METRICS_FILE
         self.rows: list[dict[str, Any]] = []
+        self.last_step: int | None = None  # of the last report added
         if resume_from_step is not None and self.path.is_file():
             with self.path.open() as f:
                 # Rows written after the checkpoint we resume from would be duplicated: drop them.
@@ -204,24 +223,27 @@ class MetricsLog:
 
         self.tb = SummaryWriter(str(run_dir / "tb"), purge_step=resume_from_step)
 
-    def _fieldnames(self) -> list[str]:
-        names: list[str] = []
-        for r in self.rows:
+    def _fieldnames(self, rows: list[dict[str, Any]]) -> list[str]:
+        names = ["env_steps", "seed"]  # a header even before the first row
+        for r in rows:
             names += [k for k in r if k not in names]
         return names
 
-    def _write_all(self) -> None:
+    def _write_all(self, rows: list[dict[str, Any]] | None = None) -> None:
+        rows = self.rows if rows is None else rows
         tmp = self.path.with_suffix(".tmp")
         with tmp.open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=self._fieldnames(), restval="")
+            writer = csv.DictWriter(f, fieldnames=self._fieldnames(rows), restval="")
             writer.writeheader()
-            writer.writerows(self.rows)
+            writer.writerows(rows)
         tmp.replace(self.path)
 
     def add(self, env_steps: int, per_seed: list[dict[str, float]], seeds: list[int]) -> None:
-        for seed, values in zip(seeds, per_seed):
-            self.rows.append({"env_steps": env_steps, "seed": seed, **values})
-        self._write_all()
+        """The rows of one report; again after a failure, its CSV rows are written once."""
+        if env_steps != self.last_step:
+            rows = self.rows + [{"env_steps": env_steps, "seed": seed, **values} for seed, values in zip(seeds, per_seed)]
+            self._write_all(rows)
+            self.rows, self.last_step = rows, env_steps
         for key in per_seed[0]:
             vals = [v[key] for v in per_seed if key in v and np.isfinite(v[key])]
             if vals:
@@ -291,20 +313,34 @@ def save_latest(checkpoints: "Checkpoints", ts, host: dict[str, float]) -> int |
     return step
 
 
-def save_after_crash(checkpoints: "Checkpoints", ts, host: dict[str, float], run_dir: Path) -> None:
+def save_after_crash(checkpoints: "Checkpoints", ts, host: dict[str, float], run_dir: Path,
+                     log: "MetricsLog | None" = None, pending=None, seeds=None, save: bool = True) -> None:
     """On an error in the training loop (an evaluation, the log's disk, a policy export), save the
     state of the last whole chunk, if it survived, so that `--resume` loses nothing; the error
-    itself is raised again by the caller. Orbax keeps the previous checkpoint beside it."""
+    itself is raised again by the caller. Orbax keeps the previous checkpoint beside it.
+
+    `pending`: (env steps, rows) of a chunk that finished but whose rows are not in the `log` yet.
+    They are written first, and if they cannot be, that chunk's state is not saved: every
+    checkpoint has its metrics rows (a resume drops the rows after its checkpoint, and would
+    leave a gap in their place). `save=False`: the error was this save failing, not tried again."""
+    step, what = None, "writing its metrics"
     try:
-        step = save_latest(checkpoints, ts, host)
+        if pending is not None:
+            log.add(*pending, seeds)
+        what = "saving its state"
+        step = save_latest(checkpoints, ts, host) if save else None
     except Exception as e:  # the original error matters more; say why nothing newer was saved
-        first_line = str(e).splitlines()[0][:300] if str(e) else ""
-        print(f"training failed, and saving its state failed too ({type(e).__name__}: {first_line})", file=sys.stderr)
-        step = None
+        print(f"training failed, and {what} failed too ({error_line(e)})", file=sys.stderr)
     latest = checkpoint_on_disk(run_dir)  # what is on disk, whatever the manager's state after a failed save
     saved = f"the last checkpoint is at {latest:,} env steps" if latest is not None else "there is no checkpoint"
     print(f"training failed{f' after {step:,} env steps' if step is not None else ''}; {saved}. "
           f"Continue with: python train.py --resume {run_dir}", file=sys.stderr)
+
+
+def error_line(e: BaseException) -> str:
+    """'Type: first line' of an exception, at most 300 characters: orbax's errors run to hundreds of lines."""
+    text = str(e).strip()
+    return f"{type(e).__name__}: {text.splitlines()[0][:300]}" if text else type(e).__name__
 
 
 def reward_curve_png(rows: list[dict[str, Any]], path: Path, title: str) -> None:

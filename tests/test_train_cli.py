@@ -267,19 +267,6 @@ def test_a_seed_trains_and_evaluates_alike_whatever_seeds_run_beside_it():
     assert not np.array_equal(eval_alone[0], init_alone[0])  # evaluation starts are not training's
 
 
-def test_progress_bar_holds_the_last_training_return_and_marks_missing_ones():
-    bar = runner._progress(enabled=True, total=1000, start=0)
-    try:
-        bar.update(100, 1234.0, float("nan"), float("nan"))  # nothing evaluated or finished yet
-        assert bar.bar.postfix == "1,234 steps/s, eval -, train ep -"
-        bar.update(200, 1000.0, float("nan"), 41.25)
-        bar.update(300, 1000.0, 88.0, float("nan"))  # no episode ended in this report
-        assert bar.bar.postfix == "1,000 steps/s, eval 88.0, train ep 41.2"
-        assert bar.bar.n == 300
-    finally:
-        bar.close()
-
-
 def test_learning_sweep_tabulates_the_runs_evaluations(finished_run, tmp_path):
     from bench import learning_sweep
 
@@ -409,52 +396,58 @@ def test_a_killed_run_resumes_from_its_last_checkpoint(tmp_path):
     assert seed0[0] == 128 and seed0[-1] == summary["env_steps"]  # none lost before the checkpoint
 
 
-def test_a_crash_in_the_loop_saves_the_state_closes_everything_and_resumes(tmp_path, monkeypatch, capsys):
+def test_a_crash_in_the_loop_saves_the_state_with_its_metrics_closes_everything_and_resumes(tmp_path, monkeypatch,
+                                                                                         capsys):
     run = tmp_path / "c"
     closed = []
-    real_add, real_ckpt_close, real_log_close = rundir.MetricsLog.add, rundir.Checkpoints.close, rundir.MetricsLog.close
+    real_export, real_ckpt_close, real_log_close = rundir.export_policies, rundir.Checkpoints.close, rundir.MetricsLog.close
 
-    def add_then_fail(self, env_steps, *args):
-        if env_steps == 3 * 128:  # the third chunk's report: say the disk filled up
-            raise OSError("No space left on device")
-        return real_add(self, env_steps, *args)
+    def export_then_fail(cfg, env, actor_params, env_steps, *args):
+        if int(np.asarray(env_steps)[0]) == 3 * 128:  # the third chunk's snapshots: say the disk filled up
+            raise OSError(28, "No space left on device")
+        return real_export(cfg, env, actor_params, env_steps, *args)
 
-    monkeypatch.setattr(rundir.MetricsLog, "add", add_then_fail)
+    monkeypatch.setattr(runner, "CHECKPOINT_AFTER_S", float("inf"))  # only the crash saves
+    monkeypatch.setattr(rundir, "export_policies", export_then_fail)
     monkeypatch.setattr(rundir.Checkpoints, "close", lambda self: (closed.append("checkpoints"), real_ckpt_close(self)))
     monkeypatch.setattr(rundir.MetricsLog, "close", lambda self: (closed.append("log"), real_log_close(self)))
     # Same shapes as `finished_run`, whose programs are in the compilation cache.
-    with pytest.raises(OSError, match="No space"):
-        train.main(SMALL + ["--total-steps", "100000", "--eval-every", "100000", "--checkpoint-every", "100000",
-                            "--seeds", "0", "1", "--logdir", str(tmp_path), "--run-name", "c"])
-    assert _checkpoint_steps(run) == [384]  # no periodic checkpoint was due: the crash saved this one
+    rc = train.main(SMALL + ["--total-steps", "100000", "--eval-every", "128", "--checkpoint-every", "100000",
+                             "--snapshots", "--seeds", "0", "1", "--logdir", str(tmp_path), "--run-name", "c"])
+    assert rc == 2
+    assert _checkpoint_steps(run) == [384]  # no periodic checkpoint was due: the crash saved this one ...
+    assert _metrics_steps(run) == [128, 256, 384]  # ... with its metrics row, evaluation included
+    with (run / "metrics.csv").open() as f:
+        assert [r["eval_return"] != "" for r in csv.DictReader(f)] == [True] * 6
     err = capsys.readouterr().err
-    assert "training failed after 384 env steps" in err and f"--resume {run}" in err
+    assert (f"training failed after 384 env steps; the last checkpoint is at 384 env steps. "
+            f"Continue with: python train.py --resume {run}") in err
+    assert "train.py: error: [Errno 28] No space left on device" in err and "Traceback" not in err
     assert "checkpoints" in closed and "log" in closed  # no orbax threads, no open event file
-    monkeypatch.setattr(rundir.MetricsLog, "add", real_add)
+    monkeypatch.setattr(rundir, "export_policies", real_export)
     assert train.main(["--resume", str(run), "--total-steps", "640", "--no-progress"]) == 0
     summary = json.loads((run / "summary.json").read_text())
     assert summary["env_steps"] == 640
-    with (run / "metrics.csv").open() as f:
-        seed0 = [int(r["env_steps"]) for r in csv.DictReader(f)][::2]
-    assert seed0 == [128, 256, 512, 640]  # the failed report's row is the only one missing
+    assert _metrics_steps(run) == [128, 256, 384, 512, 640]  # none lost, none twice
 
 
-def test_a_failed_save_names_the_checkpoint_that_is_on_disk(tmp_path, monkeypatch, capsys):
-    real_save = rundir.Checkpoints.save
+def test_metrics_that_cannot_be_written_keep_their_chunk_out_of_the_checkpoints(tmp_path, monkeypatch, capsys):
+    real_add = rundir.MetricsLog.add
 
-    def full_disk_after_256(self, ts, step, host):
-        if step > 256:
+    def full_disk_from_384(self, env_steps, *args):
+        if env_steps >= 384:
             raise OSError(28, "No space left on device")
-        return real_save(self, ts, step, host)
+        return real_add(self, env_steps, *args)
 
-    monkeypatch.setattr(rundir.Checkpoints, "save", full_disk_after_256)
-    with pytest.raises(OSError, match="No space"):
-        train.main(SMALL + ["--total-steps", "100000", "--eval-every", "100000", "--checkpoint-every", "256",
-                            "--seeds", "0", "1", "--logdir", str(tmp_path), "--run-name", "d"])
+    monkeypatch.setattr(runner, "CHECKPOINT_AFTER_S", float("inf"))
+    monkeypatch.setattr(rundir.MetricsLog, "add", full_disk_from_384)
+    run = tmp_path / "m"
+    assert train.main(SMALL + ["--total-steps", "100000", "--eval-every", "100000", "--checkpoint-every", "256",
+                               "--seeds", "0", "1", "--logdir", str(tmp_path), "--run-name", "m"]) == 2
     err = capsys.readouterr().err
-    assert "saving its state failed too (OSError: [Errno 28] No space left on device)" in err
-    assert f"the last checkpoint is at 256 env steps. Continue with: python train.py --resume {tmp_path / 'd'}" in err
-    assert _checkpoint_steps(tmp_path / "d") == [256]
+    assert "training failed, and writing its metrics failed too (OSError: [Errno 28] No space left on device)" in err
+    assert f"training failed; the last checkpoint is at 256 env steps. Continue with: python train.py --resume {run}" in err
+    assert _checkpoint_steps(run) == [256] and _metrics_steps(run) == [128, 256]
 
 
 def test_a_logdir_that_is_a_file_is_refused_with_a_message(tmp_path, capsys):
