@@ -17,6 +17,7 @@ finishes it there (final evaluation, summary). Besides the periodic checkpoints
 
 Exit status: 0 when the run finished; 2 for bad flags, a run directory that cannot be used, or a
 failed write (disk full, read-only folder: after saving what could be saved, said in one line);
+3 when the run finished but some env steps had non-finite physics (the summary counts them);
 130 after Ctrl-C, 143 after SIGTERM (128 + the signal).
 """
 
@@ -150,6 +151,10 @@ def main(argv: list[str] | None = None, started: float | None = None) -> int:
         return 2
     if summary.get("stopped"):
         return 128 + int(summary["signal"])  # 130 after Ctrl-C, 143 after SIGTERM
+    if summary.get("nonfinite_env_steps"):
+        print(f"train.py: error: {summary['nonfinite_env_steps']:,} env steps had non-finite physics, the first in "
+              f"the report at {summary['nonfinite_first_env_steps']:,} env steps (see the summary)", file=sys.stderr)
+        return 3
     return 0
 
 

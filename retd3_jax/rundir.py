@@ -382,6 +382,29 @@ def time_to_walk(rows: list[dict[str, Any]], seed: int, final: tuple[int, float,
     return {"time_to_walk_env_steps": steps, "time_to_walk_s": None if steps is None else evaluations[steps][1]}
 
 
+def nonfinite_steps(rows: list[dict[str, Any]]) -> tuple[int, int | None]:
+    """(env steps with non-finite physics, over all seeds; the env steps at the end of the first
+    report that had any, None if none) from the metrics `rows` (numbers or CSV text). A report's
+    step_nonfinite is the fraction of its steps (over envs and steps) that went non-finite."""
+    def number(v) -> float:
+        return float(v) if v not in ("", None) else float("nan")
+
+    count, first, previous = 0, None, {}
+    for r in rows:
+        seed, steps, fraction = int(number(r["seed"])), int(number(r["env_steps"])), number(r.get("step_nonfinite"))
+        if np.isfinite(fraction) and fraction > 0:
+            count += max(1, round(fraction * (steps - previous.get(seed, 0))))
+            first = steps if first is None else min(first, steps)
+        previous[seed] = steps
+    return count, first
+
+
+def nonfinite_line(s: dict[str, Any]) -> str:
+    return (f"NON-FINITE STEPS       {s['nonfinite_env_steps']:,} env steps had non-finite physics (first in the "
+            f"report at {s['nonfinite_first_env_steps']:,} env steps; metrics.csv step_nonfinite): the env's "
+            "config makes the simulation diverge, and these results are not to be trusted")
+
+
 def algo_label(algo: str, n_critics: int) -> str:
     return f"{algo} (N={n_critics})" if algo == "retd3" else algo
 
@@ -406,6 +429,7 @@ def format_summary(s: dict[str, Any]) -> str:
           if "seconds" in s else []),
         *([f"before the run         {s['startup_s']:.1f} s (imports, flags); "
            f"{s['startup_s'] + s['wall_clock_s']:.1f} s in all"] if s.get("startup_s") is not None else []),
+        *([nonfinite_line(s)] if s.get("nonfinite_env_steps") else []),
         f"run directory          {s['run_dir']}  (policy.npz, reward_curve.png, metrics.csv)",
     ])
 
@@ -442,6 +466,7 @@ def summarise(cfg: dict[str, Any], run_dir: Path, per_seed: list[dict[str, Any]]
     per_seed = [dict(p, seed=seed, **time_to_walk(rows, seed, (env_steps, p["eval_walking_rate"], wall_time)))
                 for seed, p in zip(cfg["seeds"], per_seed)]
     walked = [p for p in per_seed if p["time_to_walk_env_steps"] is not None]
+    nonfinite, first_nonfinite = nonfinite_steps(rows)
     first = min(walked, key=lambda p: p["time_to_walk_env_steps"]) if walked else None
     summary = {
         "algo": cfg["algo"], "n_critics": cfg["n_critics"], "seeds": list(cfg["seeds"]),
@@ -454,6 +479,7 @@ def summarise(cfg: dict[str, Any], run_dir: Path, per_seed: list[dict[str, Any]]
         "time_to_walk_env_steps": None if first is None else first["time_to_walk_env_steps"],
         "time_to_walk_s": None if first is None else first["time_to_walk_s"],
         "per_seed": per_seed, "run_dir": str(run_dir),
+        "nonfinite_env_steps": nonfinite, "nonfinite_first_env_steps": first_nonfinite,
         **extra,
     }
     (run_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")

@@ -86,6 +86,49 @@ def test_a_signal_while_compiling_ends_the_run_cleanly(tmp_path, monkeypatch, ca
     assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the process's handlers are back
 
 
+def test_a_checkpoint_comes_after_two_minutes_and_non_finite_steps_fail_the_run(tmp_path, monkeypatch, capsys):
+    # Every chunk end is "two minutes after the last save" here: checkpoints at 128 and 256 (orbax
+    # keeps two), though --checkpoint-every allows none before the final one at 384.
+    monkeypatch.setattr(runner, "CHECKPOINT_AFTER_S", 0.0)
+    saved = []
+    real_save = rundir.Checkpoints.save
+    monkeypatch.setattr(rundir.Checkpoints, "save", lambda self, ts, step, host: (saved.append(step),
+                                                                                   real_save(self, ts, step, host)))
+    # The chunk ending at 256 env steps reports a quarter of its steps non-finite, as the env
+    # does where the physics diverges.
+    real_row = runner._train_row
+
+    def diverged_at_256(metrics, s):
+        row = real_row(metrics, s)
+        if int(metrics["env_steps"][s]) == 256:
+            row["step_nonfinite"] = 0.25
+        return row
+
+    monkeypatch.setattr(runner, "_train_row", diverged_at_256)
+    rc = train.main(SMALL + ["--total-steps", "384", "--checkpoint-every", "100000", "--eval-every", "100000",
+                             "--logdir", str(tmp_path), "--run-name", "n"])
+    out, err = capsys.readouterr()
+    assert rc == 3
+    assert saved == [128, 256, 384] and _checkpoint_steps(tmp_path / "n") == [256, 384]
+    summary = json.loads((tmp_path / "n" / "summary.json").read_text())
+    # 0.25 of the chunk's 128 env steps, in each of the two seeds
+    assert summary["nonfinite_env_steps"] == 64 and summary["nonfinite_first_env_steps"] == 256
+    assert ("NON-FINITE STEPS       64 env steps had non-finite physics (first in the report at 256 env steps; "
+            "metrics.csv step_nonfinite)") in out
+    assert ("train.py: error: 64 env steps had non-finite physics, the first in the report at 256 env steps "
+            "(see the summary)") in err
+    assert "Exit status" in train.__doc__ and "3 when the run finished but some env steps had non-finite" in train.__doc__
+
+
+def test_non_finite_steps_are_counted_from_the_metrics_rows():
+    rows = [{"env_steps": "128", "seed": "0", "step_nonfinite": "0.0"},
+            {"env_steps": "128", "seed": "1", "step_nonfinite": ""},
+            {"env_steps": "384", "seed": "0", "step_nonfinite": "0.5"},  # a report of 256 env steps
+            {"env_steps": "384", "seed": "1", "step_nonfinite": "0.001"}]  # under one step rounds up to one
+    assert rundir.nonfinite_steps(rows) == (128 + 1, 384)
+    assert rundir.nonfinite_steps(rows[:2]) == (0, None)
+
+
 def test_a_metrics_log_without_rows_has_its_header(tmp_path):
     log = rundir.MetricsLog(tmp_path, None)
     log.close()
