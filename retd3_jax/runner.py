@@ -8,6 +8,7 @@ compilation in `retd3_jax.launch`, the run directory's files in `retd3_jax.rundi
 
 from __future__ import annotations
 
+import gc
 import signal
 import socket
 import sys
@@ -131,7 +132,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
         t0 = clock.start - host["wall_time"]  # the run's wall clock, over all its resumes
         saved_at = clock.start
         pending = None  # (env steps, rows) of a finished chunk not yet in the log
-        stop.phase = "train"
+        stop.enter("train")
         try:
             while env_steps < total and not stop.signal:
                 chunk_start = time.time()
@@ -189,7 +190,7 @@ def run(cfg: dict[str, Any], run_dir: Path, resume: bool = False, fast_compile: 
             done, policy = logged[0], _export_stopped(cfg, env, run_dir, logged)
             _say_stopped(run_dir, f"after {done:,} env steps (the last whole chunk)", last_checkpoint, policy)
             return {"stopped": True, "signal": stop.signal, "env_steps": done, "checkpoint": last_checkpoint}
-        stop.phase = "finish"
+        stop.enter("finish")
         clock.mark("training done")
         final = last_evaluation[1] if last_evaluation and last_evaluation[0] == env_steps else None
         return finish(cfg, run_dir, env, ts, clock.ready(evaluate), eval_keys, log.rows, t0, clock, final,
@@ -282,11 +283,23 @@ class _Stop:
             self._pipe = None
             self._thread.join(timeout=5)
 
+    def enter(self, phase: str) -> None:
+        """Go on to `phase`, unless a signal came while launching (see `_handle`)."""
+        if self.signal is not None and self.phase == "launch":
+            raise KeyboardInterrupt
+        self.phase = phase
+
     def _handle(self, signum, frame) -> None:
         first = self.signal is None
         if first:
             self.signal = signum
         if self.phase != "train" or (not first and signum == signal.SIGINT):
+            # The handler runs wherever the main thread is; Python prints and drops an exception
+            # raised inside a garbage-collector callback (JAX has one) or a __del__, so there the
+            # stop waits for `enter`.
+            if frame is not None and (frame.f_code.co_name == "__del__"
+                                      or any(frame.f_code is getattr(cb, "__code__", None) for cb in gc.callbacks)):
+                return
             raise KeyboardInterrupt
 
     def _announce(self, reader: socket.socket) -> None:

@@ -59,7 +59,7 @@ def test_sigterm_while_building_ends_the_run_cleanly(tmp_path, capsys):
     assert "Traceback" not in err, err[-2000:]
     assert "SIGTERM: stopping before training begins" in err
     assert (f"stopped before training began; no checkpoint yet, so --resume trains it again from the start. "
-            f"Continue with: python train.py --resume {run}") in out
+            f"Continue with: python train.py --resume {run}") in out, (out, err)
     assert not _checkpoint_steps(run) and (run / "config.json").is_file()
     if (run / "metrics.csv").exists():  # opened beside the compile: a header, never an empty file
         assert (run / "metrics.csv").read_text().splitlines()[0] == "env_steps,seed"
