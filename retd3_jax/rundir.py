@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import csv
 import json
+import logging
 import shutil
 import sys
 from pathlib import Path
@@ -36,6 +37,10 @@ SUMMARY_FILE = "summary.json"
 
 class RunError(RuntimeError):
     """A problem with the run directory, its config or its checkpoints, with a message for the user."""
+
+
+class SaveError(RunError):
+    """A checkpoint that could not be saved (a full disk, a read-only folder)."""
 
 
 def leaf_differences(saved: dict[str, Any], asked: dict[str, Any], prefix: str = "") -> list[str]:
@@ -142,9 +147,22 @@ class Checkpoints:
         return self.manager.latest_step()
 
     def save(self, ts, step: int, host: dict[str, float]) -> None:
+        """RunError in one line if the save fails (a full disk, a read-only folder): orbax's own
+        error runs to hundreds of lines, and its threads log each failed write with a traceback,
+        so its log is silenced while it saves. What a failed save wrote is removed."""
         item = {"state": self._flat(self._tree(ts)), "host": {k: np.float64(v) for k, v in host.items()}}
-        self.manager.save(step, args=self._ocp.args.StandardSave(item), force=True)
-        self.manager.wait_until_finished()
+        absl_log = logging.getLogger("absl")
+        level = absl_log.level
+        absl_log.setLevel(logging.CRITICAL)
+        try:
+            self.manager.save(step, args=self._ocp.args.StandardSave(item), force=True)
+            self.manager.wait_until_finished()
+        except Exception as e:
+            for tmp in Path(self.manager.directory).glob(f"{step}.orbax-checkpoint-tmp*"):
+                shutil.rmtree(tmp, ignore_errors=True)
+            raise SaveError(f"saving checkpoint {step} in {self.manager.directory} failed ({error_line(e)})") from e
+        finally:
+            absl_log.setLevel(level)
 
     def load(self, template_ts, host_template: dict[str, float], hint: str = ""):
         """Read and check the latest checkpoint against the run's shapes (arrays or ShapeDtypeStructs).
@@ -170,7 +188,7 @@ class Checkpoints:
         except Exception as e:  # orbax raises many types for unreadable or mismatched files
             raise RunError(
                 f"checkpoint {step} in {self.manager.directory} is corrupt or does not fit this run's "
-                f"networks/critics/envs ({type(e).__name__}: {str(e).splitlines()[0][:300] if str(e) else ''})"
+                f"networks/critics/envs ({error_line(e)})"
                 + (f"; {hint}" if hint else "")
             ) from e
         return item["state"], step, {k: float(v) for k, v in item["host"].items()}
@@ -196,6 +214,7 @@ class MetricsLog:
     def __init__(self, run_dir: Path, resume_from_step: int | None):
         self.path = run_dir / METRICS_FILE
         self.rows: list[dict[str, Any]] = []
+        self.last_step: int | None = None  # of the last report added
         if resume_from_step is not None and self.path.is_file():
             with self.path.open() as f:
                 # Rows written after the checkpoint we resume from would be duplicated: drop them.
@@ -205,24 +224,27 @@ class MetricsLog:
 
         self.tb = SummaryWriter(str(run_dir / "tb"), purge_step=resume_from_step)
 
-    def _fieldnames(self) -> list[str]:
-        names: list[str] = []
-        for r in self.rows:
+    def _fieldnames(self, rows: list[dict[str, Any]]) -> list[str]:
+        names = ["env_steps", "seed"]  # a header even before the first row
+        for r in rows:
             names += [k for k in r if k not in names]
         return names
 
-    def _write_all(self) -> None:
+    def _write_all(self, rows: list[dict[str, Any]] | None = None) -> None:
+        rows = self.rows if rows is None else rows
         tmp = self.path.with_suffix(".tmp")
         with tmp.open("w", newline="") as f:
-            writer = csv.DictWriter(f, fieldnames=self._fieldnames(), restval="")
+            writer = csv.DictWriter(f, fieldnames=self._fieldnames(rows), restval="")
             writer.writeheader()
-            writer.writerows(self.rows)
+            writer.writerows(rows)
         tmp.replace(self.path)
 
     def add(self, env_steps: int, per_seed: list[dict[str, float]], seeds: list[int]) -> None:
-        for seed, values in zip(seeds, per_seed):
-            self.rows.append({"env_steps": env_steps, "seed": seed, **values})
-        self._write_all()
+        """The rows of one report; again after a failure, its CSV rows are written once."""
+        if env_steps != self.last_step:
+            rows = self.rows + [{"env_steps": env_steps, "seed": seed, **values} for seed, values in zip(seeds, per_seed)]
+            self._write_all(rows)
+            self.rows, self.last_step = rows, env_steps
         for key in per_seed[0]:
             vals = [v[key] for v in per_seed if key in v and np.isfinite(v[key])]
             if vals:
@@ -292,20 +314,34 @@ def save_latest(checkpoints: "Checkpoints", ts, host: dict[str, float]) -> int |
     return step
 
 
-def save_after_crash(checkpoints: "Checkpoints", ts, host: dict[str, float], run_dir: Path) -> None:
+def save_after_crash(checkpoints: "Checkpoints", ts, host: dict[str, float], run_dir: Path,
+                     log: "MetricsLog | None" = None, pending=None, seeds=None, save: bool = True) -> None:
     """On an error in the training loop (an evaluation, the log's disk, a policy export), save the
     state of the last whole chunk, if it survived, so that `--resume` loses nothing; the error
-    itself is raised again by the caller. Orbax keeps the previous checkpoint beside it."""
+    itself is raised again by the caller. Orbax keeps the previous checkpoint beside it.
+
+    `pending`: (env steps, rows) of a chunk that finished but whose rows are not in the `log` yet.
+    They are written first, and if they cannot be, that chunk's state is not saved: every
+    checkpoint has its metrics rows (a resume drops the rows after its checkpoint, and would
+    leave a gap in their place). `save=False`: the error was this save failing, not tried again."""
+    step, what = None, "writing its metrics"
     try:
-        step = save_latest(checkpoints, ts, host)
+        if pending is not None:
+            log.add(*pending, seeds)
+        what = "saving its state"
+        step = save_latest(checkpoints, ts, host) if save else None
     except Exception as e:  # the original error matters more; say why nothing newer was saved
-        first_line = str(e).splitlines()[0][:300] if str(e) else ""
-        print(f"training failed, and saving its state failed too ({type(e).__name__}: {first_line})", file=sys.stderr)
-        step = None
+        print(f"training failed, and {what} failed too ({error_line(e)})", file=sys.stderr)
     latest = checkpoint_on_disk(run_dir)  # what is on disk, whatever the manager's state after a failed save
     saved = f"the last checkpoint is at {latest:,} env steps" if latest is not None else "there is no checkpoint"
     print(f"training failed{f' after {step:,} env steps' if step is not None else ''}; {saved}. "
           f"Continue with: python train.py --resume {run_dir}", file=sys.stderr)
+
+
+def error_line(e: BaseException) -> str:
+    """'Type: first line' of an exception, at most 300 characters: orbax's errors run to hundreds of lines."""
+    text = str(e).strip()
+    return f"{type(e).__name__}: {text.splitlines()[0][:300]}" if text else type(e).__name__
 
 
 def reward_curve_png(rows: list[dict[str, Any]], path: Path, title: str) -> None:
@@ -347,6 +383,29 @@ def time_to_walk(rows: list[dict[str, Any]], seed: int, final: tuple[int, float,
     return {"time_to_walk_env_steps": steps, "time_to_walk_s": None if steps is None else evaluations[steps][1]}
 
 
+def nonfinite_steps(rows: list[dict[str, Any]]) -> tuple[int, int | None]:
+    """(env steps with non-finite physics, over all seeds; the env steps at the end of the first
+    report that had any, None if none) from the metrics `rows` (numbers or CSV text). A report's
+    step_nonfinite is the fraction of its steps (over envs and steps) that went non-finite."""
+    def number(v) -> float:
+        return float(v) if v not in ("", None) else float("nan")
+
+    count, first, previous = 0, None, {}
+    for r in rows:
+        seed, steps, fraction = int(number(r["seed"])), int(number(r["env_steps"])), number(r.get("step_nonfinite"))
+        if np.isfinite(fraction) and fraction > 0:
+            count += max(1, round(fraction * (steps - previous.get(seed, 0))))
+            first = steps if first is None else min(first, steps)
+        previous[seed] = steps
+    return count, first
+
+
+def nonfinite_line(s: dict[str, Any]) -> str:
+    return (f"NON-FINITE STEPS       {s['nonfinite_env_steps']:,} env steps had non-finite physics (first in the "
+            f"report at {s['nonfinite_first_env_steps']:,} env steps; metrics.csv step_nonfinite): the env's "
+            "config makes the simulation diverge, and these results are not to be trusted")
+
+
 def algo_label(algo: str, n_critics: int) -> str:
     return f"{algo} (N={n_critics})" if algo in ENSEMBLE_ALGORITHMS else algo
 
@@ -371,6 +430,7 @@ def format_summary(s: dict[str, Any]) -> str:
           if "seconds" in s else []),
         *([f"before the run         {s['startup_s']:.1f} s (imports, flags); "
            f"{s['startup_s'] + s['wall_clock_s']:.1f} s in all"] if s.get("startup_s") is not None else []),
+        *([nonfinite_line(s)] if s.get("nonfinite_env_steps") else []),
         f"run directory          {s['run_dir']}  (policy.npz, reward_curve.png, metrics.csv)",
     ])
 
@@ -407,6 +467,7 @@ def summarise(cfg: dict[str, Any], run_dir: Path, per_seed: list[dict[str, Any]]
     per_seed = [dict(p, seed=seed, **time_to_walk(rows, seed, (env_steps, p["eval_walking_rate"], wall_time)))
                 for seed, p in zip(cfg["seeds"], per_seed)]
     walked = [p for p in per_seed if p["time_to_walk_env_steps"] is not None]
+    nonfinite, first_nonfinite = nonfinite_steps(rows)
     first = min(walked, key=lambda p: p["time_to_walk_env_steps"]) if walked else None
     summary = {
         "algo": cfg["algo"], "n_critics": cfg["n_critics"], "seeds": list(cfg["seeds"]),
@@ -419,6 +480,7 @@ def summarise(cfg: dict[str, Any], run_dir: Path, per_seed: list[dict[str, Any]]
         "time_to_walk_env_steps": None if first is None else first["time_to_walk_env_steps"],
         "time_to_walk_s": None if first is None else first["time_to_walk_s"],
         "per_seed": per_seed, "run_dir": str(run_dir),
+        "nonfinite_env_steps": nonfinite, "nonfinite_first_env_steps": first_nonfinite,
         **extra,
     }
     (run_dir / SUMMARY_FILE).write_text(json.dumps(summary, indent=2) + "\n")
