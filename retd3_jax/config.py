@@ -20,14 +20,14 @@ import math
 from typing import Any
 
 from retd3_jax import envs
-from retd3_jax.agents.off_policy import ALGORITHMS, ENSEMBLE_ALGORITHMS, AgentConfig
+from retd3_jax.agents import off_policy
+from retd3_jax.agents.off_policy import ALGORITHMS, AgentConfig, critic_count_error
 from retd3_jax.agents.ppo import PPOConfig
 from retd3_jax.envs import walking
 
 PRESETS = ("parallel", "paper")
 ALGORITHM_NAMES = tuple(sorted(ALGORITHMS)) + ("ppo",)  # off-policy core + PPO
-# Algorithms whose critic count is part of their definition (ppo: its one value network).
-FIXED_CRITICS = {"td3": 2, "sac": 2, "ddpg": 1, "ppo": 1}
+FIXED_CRITICS = {**off_policy.FIXED_CRITICS, "ppo": 1}  # ppo: its one value network
 REPLAY_RATIO = 16  # parallel preset: gradient samples per collected transition
 PARALLEL_CRITIC_LR = 3e-4
 PARALLEL_TOTAL_STEPS = 5_000_000
@@ -273,11 +273,10 @@ def validate(cfg: dict[str, Any]) -> None:
         _check_field(cfg, name)
     f = flag
     algo = cfg["algo"]
-    if algo in ENSEMBLE_ALGORITHMS and cfg["n_critics"] < 2:
-        raise ValueError(f"{f('n_critics')} must be >= 2 for {algo} (its target is the min of a pair of critics), "
-                         f"got {cfg['n_critics']}")
-    if algo in FIXED_CRITICS and cfg["n_critics"] != FIXED_CRITICS[algo]:
-        raise ValueError(f"{f('n_critics')}: {algo} uses exactly {FIXED_CRITICS[algo]} critic(s), got {cfg['n_critics']}")
+    critics = critic_count_error(algo, cfg["n_critics"]) if algo != "ppo" else (
+        None if cfg["n_critics"] == 1 else f"ppo uses exactly 1 value network, got {cfg['n_critics']}")
+    if critics:
+        raise ValueError(f"{f('n_critics')}: {critics}")
     if cfg["batch_size"] > cfg["buffer_size"]:
         raise ValueError(f"{f('batch_size')} {cfg['batch_size']} is larger than {f('buffer_size')} {cfg['buffer_size']}")
     if cfg["num_envs"] > cfg["buffer_size"]:

@@ -257,16 +257,31 @@ def test_config_defaults_are_table_3():
         dict(algo="retd3_pair", n_critics=1),
         dict(algo="retd3_mean", n_critics=1),
         dict(algo="nope"),
-        dict(buffer_capacity=100, batch_size=256),
-        dict(policy_delay=0),
-        dict(tau=0.0),
-        dict(target_noise=-0.1),
-        dict(hidden=()),
     ],
 )
-def test_config_rejects_bad_values(kwargs):
+def test_config_refuses_what_is_not_the_algorithm(kwargs):
     with pytest.raises(ValueError):
         AgentConfig(**kwargs)
+
+
+@pytest.mark.parametrize(
+    "overrides, named",
+    [
+        (dict(buffer_size=100, batch_size=256), "--batch-size"),
+        (dict(policy_delay=0), "--policy-delay"),
+        (dict(tau=0.0), "--tau"),
+        (dict(target_noise=-0.1), "--target-noise"),
+        (dict(hidden=[]), "--hidden"),
+        (dict(algo="sac", alpha=0.0), "--alpha"),
+    ],
+)
+def test_hyperparameter_ranges_are_checked_once_with_the_run_config(overrides, named):
+    """AgentConfig checks only what defines the algorithm; the run's config checks the ranges and
+    names the flag, and AgentConfig is only ever built from a checked config."""
+    from retd3_jax import config
+
+    with pytest.raises(ValueError, match=named):
+        config.resolve_config(overrides)
 
 
 # ---- TD targets ---------------------------------------------------------------------------
@@ -618,7 +633,7 @@ def test_baseline_critic_loss_decreases_on_fixed_batch(algo, n):
     assert np.mean(losses[-20:]) < 0.1 * losses[0], (losses[0], losses[-20:])
 
 
-@pytest.mark.parametrize("kwargs", [dict(algo="sac", n_critics=4), dict(algo="ddpg", n_critics=2), dict(algo="sac", n_critics=2, alpha=0.0)])
+@pytest.mark.parametrize("kwargs", [dict(algo="sac", n_critics=4), dict(algo="ddpg", n_critics=2)])
 def test_baseline_configs_reject_bad_values(kwargs):
     with pytest.raises(ValueError):
         AgentConfig(**kwargs)
@@ -673,7 +688,7 @@ def test_train_py_trains_an_ablation_and_refuses_it_one_critic(tmp_path, capsys)
     import train
 
     assert train.main(["--algo", "retd3_mean", "--n-critics", "1", "--logdir", str(tmp_path)]) == 2
-    assert "--n-critics must be >= 2 for retd3_mean" in capsys.readouterr().err
+    assert "--n-critics: retd3_mean needs >= 2 critics" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
     small = ["--num-envs", "8", "--buffer-size", "4000", "--batch-size", "64", "--learning-starts", "200",
              "--hidden", "32", "32", "--eval-episodes", "1", "--steps-per-chunk", "16", "--total-steps", "256",

@@ -320,16 +320,28 @@ def test_tiny_run_on_laikago_two_seeds():
 
 @pytest.mark.parametrize(
     "kwargs",
-    [
-        dict(lr=0.0), dict(gamma=1.5), dict(gae_lambda=-0.1), dict(clip_eps=0.0), dict(unroll_length=0),
-        dict(num_minibatches=0), dict(update_epochs=0), dict(entropy_coef=-1.0), dict(value_coef=-0.5),
-        dict(max_grad_norm=0.0), dict(init_log_std=-9.0), dict(hidden=()), dict(hidden=(16, 0)),
-        dict(unroll_length=2.5), dict(normalize_observations="yes"),
-    ],
+    [dict(value_coef=-0.5), dict(max_grad_norm=0.0), dict(init_log_std=-9.0), dict(normalize_observations="yes")],
 )
 def test_bad_ppo_config_raises(kwargs):
     with pytest.raises(ValueError):
         PPOConfig(**kwargs)
+
+
+@pytest.mark.parametrize(
+    "overrides, named",
+    [
+        (dict(actor_lr=0.0), "--actor-lr"), (dict(gamma=1.5), "--gamma"), (dict(ppo_gae_lambda=-0.1), "--ppo-gae-lambda"),
+        (dict(ppo_clip_eps=0.0), "--ppo-clip-eps"), (dict(ppo_unroll_length=0), "--ppo-unroll-length"),
+        (dict(ppo_num_minibatches=0), "--ppo-num-minibatches"), (dict(ppo_update_epochs=0), "--ppo-update-epochs"),
+        (dict(ppo_entropy_coef=-1.0), "--ppo-entropy-coef"), (dict(hidden=[16, 0]), "--hidden"),
+        (dict(ppo_unroll_length=2.5), "--ppo-unroll-length"),
+    ],
+)
+def test_ppo_hyperparameters_a_run_sets_are_checked_with_its_config(overrides, named):
+    from retd3_jax import config
+
+    with pytest.raises(ValueError, match=named):
+        config.resolve_config(dict(algo="ppo", **overrides))
 
 
 def test_ppo_refuses_several_devices(monkeypatch):

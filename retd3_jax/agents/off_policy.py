@@ -82,33 +82,24 @@ class AgentConfig:
     auto_alpha: bool = False  # SAC: learn alpha towards the target entropy -act_dim
 
     def __post_init__(self):
+        # The ranges of the hyperparameters are checked once, with the run's config
+        # (`retd3_jax.config.validate`, which names the flag); here only what makes the algorithm.
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
         if self.algo not in ALGORITHMS:
             raise ValueError(f"unknown algo {self.algo!r}; known: {sorted(ALGORITHMS)}")
-        if self.algo == "td3" and self.n_critics != 2:
-            raise ValueError(f"td3 uses exactly 2 critics, got n_critics={self.n_critics}")
-        if self.algo == "sac" and self.n_critics != 2:
-            raise ValueError(f"sac uses exactly 2 critics, got n_critics={self.n_critics}")
-        if self.algo == "ddpg" and self.n_critics != 1:
-            raise ValueError(f"ddpg uses exactly 1 critic, got n_critics={self.n_critics}")
-        if not self.alpha > 0:
-            raise ValueError(f"alpha must be > 0, got {self.alpha}")
-        if self.algo in ENSEMBLE_ALGORITHMS and self.n_critics < 2:
-            raise ValueError(f"{self.algo} needs n_critics >= 2 for its pair of target critics, got {self.n_critics}")
-        if self.policy_delay < 1:
-            raise ValueError(f"policy_delay must be >= 1, got {self.policy_delay}")
-        if self.batch_size < 1:
-            raise ValueError(f"batch_size must be >= 1, got {self.batch_size}")
-        if self.buffer_capacity < self.batch_size:
-            raise ValueError(f"buffer_capacity {self.buffer_capacity} < batch_size {self.batch_size}")
-        if not 0.0 < self.tau <= 1.0:
-            raise ValueError(f"tau must be in (0, 1], got {self.tau}")
-        if not 0.0 <= self.gamma <= 1.0:
-            raise ValueError(f"gamma must be in [0, 1], got {self.gamma}")
-        if min(self.target_noise, self.target_noise_clip, self.exploration_noise) < 0:
-            raise ValueError("noise scales must be non-negative")
-        if not self.hidden or min(self.hidden) < 1:
-            raise ValueError(f"hidden sizes must be positive, got {self.hidden}")
+        error = critic_count_error(self.algo, self.n_critics)
+        if error:
+            raise ValueError(error)
+
+
+def critic_count_error(algo: str, n_critics: int) -> str | None:
+    """Why `n_critics` critics do not make `algo`, or None: TD3, SAC and DDPG are defined by their
+    critic count (`FIXED_CRITICS`), the RE-TD3 family needs a pair to draw."""
+    if algo in FIXED_CRITICS and n_critics != FIXED_CRITICS[algo]:
+        return f"{algo} uses exactly {FIXED_CRITICS[algo]} critic(s), got {n_critics}"
+    if algo in ENSEMBLE_ALGORITHMS and n_critics < 2:
+        return f"{algo} needs >= 2 critics (its target is the min of a pair of them), got {n_critics}"
+    return None
 
 
 class Networks(NamedTuple):
@@ -471,3 +462,4 @@ ALGORITHMS: dict[str, Algorithm] = {
 }
 # The algorithms with an ensemble of n_critics >= 2 of the user's choosing (the others fix their own).
 ENSEMBLE_ALGORITHMS = ("retd3", "retd3_pair", "retd3_mean")
+FIXED_CRITICS = {"td3": 2, "sac": 2, "ddpg": 1}  # algorithms whose critic count is part of their definition

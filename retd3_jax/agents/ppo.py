@@ -52,24 +52,15 @@ class PPOConfig:
     normalize_observations: bool = True
 
     def __post_init__(self):
+        # The fields a run sets (--actor-lr, --gamma, --hidden, --ppo-*) are checked once, with the
+        # run's config (`retd3_jax.config.validate`, which names the flag); here only the others.
         object.__setattr__(self, "hidden", tuple(int(h) for h in self.hidden))
-        for name in ("unroll_length", "num_minibatches", "update_epochs"):
-            value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
-        for name in ("lr", "clip_eps", "max_grad_norm"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("gamma", "gae_lambda"):
-            if not 0.0 <= getattr(self, name) <= 1.0:
-                raise ValueError(f"{name} must be in [0, 1], got {getattr(self, name)!r}")
-        for name in ("entropy_coef", "value_coef"):
-            if not getattr(self, name) >= 0:
-                raise ValueError(f"{name} must be >= 0, got {getattr(self, name)!r}")
+        if not self.value_coef >= 0:
+            raise ValueError(f"value_coef must be >= 0, got {self.value_coef!r}")
+        if not self.max_grad_norm > 0:
+            raise ValueError(f"max_grad_norm must be > 0, got {self.max_grad_norm!r}")
         if not LOG_STD_MIN <= self.init_log_std <= LOG_STD_MAX:
             raise ValueError(f"init_log_std must be in [{LOG_STD_MIN}, {LOG_STD_MAX}], got {self.init_log_std!r}")
-        if not self.hidden or min(self.hidden) < 1:
-            raise ValueError(f"hidden sizes must be positive, got {self.hidden}")
         if not isinstance(self.normalize_observations, bool):
             raise ValueError(f"normalize_observations must be a bool, got {self.normalize_observations!r}")
 
