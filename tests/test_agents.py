@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 from toy_envs import random_transitions
 
-from retd3_jax import policy_file
 from retd3_jax.agents import fused, networks, off_policy
 from retd3_jax.agents.off_policy import AgentConfig, act, act_deterministic, init_agent, update
 
@@ -684,17 +683,15 @@ def test_at_two_critics_retd3_pair_trains_like_td3_from_the_same_seed():
         np.testing.assert_array_equal(got, want)  # NaN (no episode ended in a report) equals NaN
 
 
-def test_train_py_trains_an_ablation_and_refuses_it_one_critic(tmp_path, capsys):
+def test_train_py_takes_the_ablations_and_refuses_one_critic(tmp_path, capsys):
+    """The CLI offers every algorithm of ALGORITHMS; training them is tested above, in-process."""
     import train
 
     assert train.main(["--algo", "retd3_mean", "--n-critics", "1", "--logdir", str(tmp_path)]) == 2
     assert "--n-critics: retd3_mean needs >= 2 critics" in capsys.readouterr().err
     assert not any(tmp_path.iterdir())
-    small = ["--num-envs", "8", "--buffer-size", "4000", "--batch-size", "64", "--learning-starts", "200",
-             "--hidden", "32", "32", "--eval-episodes", "1", "--steps-per-chunk", "16", "--total-steps", "256",
-             "--env-config", '{"episode_length": 100}', "--no-progress"]
-    assert train.main(small + ["--algo", "retd3_pair", "--logdir", str(tmp_path), "--run-name", "pair"]) == 0
-    assert "== retd3_pair (N=4)," in capsys.readouterr().out
-    summary = json.loads((tmp_path / "pair" / "summary.json").read_text())
-    assert (summary["algo"], summary["n_critics"]) == ("retd3_pair", 4) and np.isfinite(summary["eval_return"])
-    assert policy_file.load(tmp_path / "pair").spec["algo"] == "retd3_pair"
+    assert train.parser().parse_args(["--algo", "retd3_pair"]).algo == "retd3_pair"
+    from retd3_jax import config
+
+    cfg = config.resolve_config({"algo": "retd3_pair"})
+    assert (cfg["algo"], cfg["n_critics"]) == ("retd3_pair", 4) and config.train_config(cfg).agent.algo == "retd3_pair"

@@ -254,13 +254,14 @@ def test_train_throughput_toy_cpu(tmp_path):
     from bench import train_throughput
 
     out = tmp_path / "train.json"
-    train_args = ("--buffer-size 2048 --env-config '{\"episode_length\": 50}' --hidden 16 16 --batch-size 24 "
-                  "--updates-per-step 6 --learning-starts 64")
-    (r,) = train_throughput.main(["--algo", "td3", "--num-envs", "8", "--total-steps", "512", "--eval-every", "256",
+    # the toy run of tests/test_train_cli.py (its SMALL flags): the same programs, compiled once for both
+    train_args = ("--buffer-size 4000 --batch-size 64 --learning-starts 200 --hidden 32 32 --steps-per-chunk 16 "
+                  "--env-config '{\"episode_length\": 100}' --updates-per-step 2")
+    (r,) = train_throughput.main(["--algo", "retd3", "--num-envs", "8", "--total-steps", "512", "--eval-every", "256",
                                   "--eval-episodes", "1", "--train-args", train_args, "--json", str(out)])
     assert json.loads(out.read_text()) == [json.loads(json.dumps(r))]
-    assert r["algo"] == "td3" and r["num_envs"] == 8 and r["total_steps"] >= 512
-    assert (r["batch_size"], r["updates_per_step"]) == (24, 6)  # --train-args reach the run, not the preset's
+    assert r["algo"] == "retd3" and r["num_envs"] == 8 and r["total_steps"] >= 512
+    assert (r["batch_size"], r["updates_per_step"]) == (64, 2)  # --train-args reach the run, not the preset's 256
     for key in ("env_steps_per_s", "s_per_1M_steps", "wall_clock_s", "compile_s", "startup_s"):
         assert _positive(r[key]), key
     assert math.isclose(r["s_per_1M_steps"], 1e6 / r["env_steps_per_s"])
