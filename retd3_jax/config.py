@@ -353,7 +353,7 @@ def train_config(cfg: dict[str, Any]):
 # ------------------------------------------------------------------------------------------------
 
 
-def _parse_integer(text: str) -> int:
+def parse_integer(text: str) -> int:
     try:
         value = float(text)  # accepts 1e6
     except ValueError:
@@ -370,7 +370,7 @@ def _parse_number(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
 
 
-def _parse_json_object(text: str) -> dict:
+def parse_json_object(text: str) -> dict:
     try:
         value = json.loads(text)
     except json.JSONDecodeError as e:
@@ -393,9 +393,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         elif kind == "str":
             kw["choices"] = list(meta["choices"])
         elif kind == "json":
-            kw.update(type=_parse_json_object, metavar="JSON")
+            kw.update(type=parse_json_object, metavar="JSON")
         else:
-            kw["type"] = _parse_number if kind == "float" else _parse_integer
+            kw["type"] = _parse_number if kind == "float" else parse_integer
             if kind == "ints":
                 kw["nargs"] = "+"
         groups.get(meta.get("group"), parser).add_argument(flag(name), **kw)

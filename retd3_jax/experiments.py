@@ -30,6 +30,8 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
+from retd3_jax.config import flag as _flag, parse_integer, parse_json_object
+
 DEFAULT_ALGOS = ("retd3", "td3", "sac", "ppo", "ddpg")
 DEFAULT_N_VALUES = (2, 3, 4, 5, 6, 8, 10)
 DEFAULT_SEEDS = (0, 1, 2)
@@ -48,40 +50,16 @@ class ExperimentError(RuntimeError):
 # ------------------------------------------------------------------------------------------------
 
 
-def _integer(text: str) -> int:
-    try:
-        value = float(text)  # accepts 1e6
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if not value.is_integer():
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}")
-    return int(value)
-
-
 def _scalar(text: str) -> Any:
     """An integer if it is one, else a float, else the text (for config keys without a default)."""
     try:
-        return _integer(text)
+        return parse_integer(text)
     except argparse.ArgumentTypeError:
         pass
     try:
         return float(text)
     except ValueError:
         return text
-
-
-def _json_object(text: str) -> dict:
-    try:
-        value = json.loads(text)
-    except json.JSONDecodeError as e:
-        raise argparse.ArgumentTypeError(f"not valid JSON ({e}): {text!r}") from None
-    if not isinstance(value, dict):
-        raise argparse.ArgumentTypeError(f"expected a JSON object, got {text!r}")
-    return value
-
-
-def _flag(key: str) -> str:
-    return "--env-config" if key == "env" else "--" + key.replace("_", "-")
 
 
 def add_training_flags(p: argparse.ArgumentParser) -> None:
@@ -96,22 +74,22 @@ def add_training_flags(p: argparse.ArgumentParser) -> None:
         shown = "derived from the preset and --num-envs" if default is None else repr(default)
         kw: dict[str, Any] = {"dest": key, "default": None, "help": f"runner default: {shown}"}
         if key == "seeds":
-            kw.update(type=_integer, nargs="+", help=f"seeds, trained side by side (default {' '.join(map(str, DEFAULT_SEEDS))})")
+            kw.update(type=parse_integer, nargs="+", help=f"seeds, trained side by side (default {' '.join(map(str, DEFAULT_SEEDS))})")
         elif key == "snapshots":
             kw.update(action=argparse.BooleanOptionalAction,
                       help="export every seed's policy at every evaluation (default on: the gait figures use them)")
         elif isinstance(default, bool):
             kw.update(action=argparse.BooleanOptionalAction)
         elif isinstance(default, dict):
-            kw.update(type=_json_object, metavar="JSON", help="LaikagoWalk config overrides, e.g. '{\"episode_length\": 300}'")
+            kw.update(type=parse_json_object, metavar="JSON", help="LaikagoWalk config overrides, e.g. '{\"episode_length\": 300}'")
         elif isinstance(default, list):
-            kw.update(type=_integer if all(isinstance(v, int) for v in default) else _scalar, nargs="+")
+            kw.update(type=parse_integer if all(isinstance(v, int) for v in default) else _scalar, nargs="+")
         elif key == "preset":
             kw.update(choices=list(config.PRESETS))
         elif key == "start_states":
             kw.update(choices=list(envs.START_STATES))
         elif isinstance(default, int):
-            kw.update(type=_integer)
+            kw.update(type=parse_integer)
         elif isinstance(default, float):
             kw.update(type=float)
         elif isinstance(default, str):
@@ -119,7 +97,7 @@ def add_training_flags(p: argparse.ArgumentParser) -> None:
         else:
             kw.update(type=_scalar)
         g.add_argument(_flag(key), **kw)
-    g.add_argument("--algo-config", type=_json_object, default={}, metavar="JSON",
+    g.add_argument("--algo-config", type=parse_json_object, default={}, metavar="JSON",
                    help='per-algorithm overrides on top of the flags, e.g. \'{"ppo": {"num_envs": 2048}}\'')
 
 
@@ -128,10 +106,10 @@ def add_figure_flags(p: argparse.ArgumentParser) -> None:
     g.add_argument("--no-render", dest="render", action="store_false",
                    help="no gait filmstrips or videos (they need an OpenGL backend: EGL, OSMesa or a display)")
     g.add_argument("--no-video", dest="video", action="store_false", help="filmstrips only, no rollout video")
-    g.add_argument("--gait-steps", type=_integer, nargs="+", default=None, metavar="STEPS",
+    g.add_argument("--gait-steps", type=parse_integer, nargs="+", default=None, metavar="STEPS",
                    help="env steps of the gait filmstrips (nearest snapshot each; default --gait-count spread evenly)")
-    g.add_argument("--gait-count", type=_integer, default=4, help="filmstrips per run without --gait-steps (default 4)")
-    g.add_argument("--gait-frames", type=_integer, default=8, help="frames per filmstrip (default 8)")
+    g.add_argument("--gait-count", type=parse_integer, default=4, help="filmstrips per run without --gait-steps (default 4)")
+    g.add_argument("--gait-frames", type=parse_integer, default=8, help="frames per filmstrip (default 8)")
     g.add_argument("--gait-seconds", type=float, default=1.0, help="simulated seconds a filmstrip spans (default 1)")
     add_stats_flags(p)
 
@@ -144,9 +122,9 @@ def add_stats_flags(p: argparse.ArgumentParser) -> None:
                    help="the learner P(improvement) compares every other with (default RE-TD3 at N = 4, "
                         "else the first RE-TD3 run, else the first run), as labelled in the tables")
     g.add_argument("--all-pairs", action="store_true", help="also a verdict for every pair of learners")
-    g.add_argument("--bootstrap-reps", type=_integer, default=Bootstrap.reps,
+    g.add_argument("--bootstrap-reps", type=parse_integer, default=Bootstrap.reps,
                    help=f"bootstrap replications per interval (default {Bootstrap.reps})")
-    g.add_argument("--bootstrap-seed", type=_integer, default=Bootstrap.seed,
+    g.add_argument("--bootstrap-seed", type=parse_integer, default=Bootstrap.seed,
                    help=f"seed of every bootstrap, for reproducible tables (default {Bootstrap.seed})")
 
 
@@ -158,12 +136,12 @@ def parser() -> argparse.ArgumentParser:
     c = sub.add_parser("compare", help="train several algorithms, then plot", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     c.add_argument("--algos", nargs="+", default=list(DEFAULT_ALGOS), help=f"algorithms (default {' '.join(DEFAULT_ALGOS)})")
-    c.add_argument("--n-critics", type=_integer, default=None,
+    c.add_argument("--n-critics", type=parse_integer, default=None,
                    help="the N of retd3, retd3_pair and retd3_mean (default the runner's, 4)")
 
     a = sub.add_parser("ablate-n", help="train RE-TD3 for several N, then plot", description=__doc__,
                        formatter_class=argparse.RawDescriptionHelpFormatter)
-    a.add_argument("--n-values", type=_integer, nargs="+", default=list(DEFAULT_N_VALUES),
+    a.add_argument("--n-values", type=parse_integer, nargs="+", default=list(DEFAULT_N_VALUES),
                    help=f"ensemble sizes (default {' '.join(map(str, DEFAULT_N_VALUES))})")
     for s in (c, a):
         s.add_argument("--out", type=Path, required=True, help="experiment directory: one run directory per run in it")
