@@ -41,6 +41,8 @@ import math
 from pathlib import Path
 from typing import Any
 
+from retd3_jax.figures import DISPLAY
+
 
 def pyplot():
     """matplotlib.pyplot on the Agg backend (files only), imported when a figure is drawn."""
@@ -89,14 +91,11 @@ def si(y: float, _pos=None) -> str:
 
 # --- throughput ------------------------------------------------------------------------------------
 
-ALGO_LABELS = {"retd3": "RE-TD3", "td3": "TD3", "sac": "SAC", "ddpg": "DDPG", "ppo": "PPO"}
-
-
 def train_label(r: dict) -> str:
     algo = r.get("algo") or "retd3"  # a record without "algo" is of the default learner
     if algo.startswith("brax_"):  # a rate derived from report times, not measured directly, says so
         return f"Brax {algo[5:].upper()} (train{', estimated' if r.get('estimated') else ''})"
-    name = ALGO_LABELS.get(algo, algo)
+    name = DISPLAY.get(algo, algo)
     if algo == "retd3":
         name += f" N={r.get('n_critics', 4)}"  # 4: the preset's
     # --overlap-learning is a different loop (the updates beside the env step): its own line
