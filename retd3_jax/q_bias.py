@@ -3,6 +3,7 @@ episodes, against the discounted Monte-Carlo return actually collected from ther
 
     python -m retd3_jax.q_bias exp/td3 abl/retd3_n2 exp/retd3_n4 abl/retd3_n10 --out q_bias/
     python -m retd3_jax.q_bias exp/retd3_n4 --tail extend --episodes 16 --out q_bias_extend/
+    python -m retd3_jax.q_bias --merge a/q_bias.json b/q_bias.json --out q_bias/   # measured apart
 
 For each checkpoint of each run directory (every seed of it at once): the policy pi is rolled out
 deterministically from the evaluation's start states (`--episodes` of them per seed, one jitted
@@ -402,10 +403,35 @@ def figure(results: Sequence[dict[str, Any]], path: Path) -> Path:
     return path
 
 
+def merged(paths: Sequence[Path]) -> list[dict[str, Any]]:
+    """The results in earlier q_bias.json files."""
+    results = []
+    for path in paths:
+        try:
+            loaded = json.loads(Path(path).read_text())
+        except json.JSONDecodeError as e:
+            raise ValueError(f"--merge {path}: not JSON ({e})") from None
+        if not (isinstance(loaded, list) and all(isinstance(r, dict) and "checkpoints" in r for r in loaded)):
+            raise ValueError(f"--merge {path}: not a q_bias.json (a list of runs with 'checkpoints')")
+        results += loaded
+    return results
+
+
+def check_comparable(results: Sequence[dict[str, Any]]) -> None:
+    """One table holds biases measured the same way only."""
+    for key in ("gamma", "tolerance", "tail", "critics"):
+        values = sorted({str(r[key]) for r in results})
+        if len(values) > 1:
+            raise ValueError(f"the runs differ in {key} ({', '.join(values)}); their biases do not compare")
+
+
 def parser() -> argparse.ArgumentParser:
     p = argparse.ArgumentParser(prog="python -m retd3_jax.q_bias", description=__doc__,
                                 formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("runs", nargs="+", type=Path, help="run directories (td3, retd3 or ddpg) with checkpoints/")
+    p.add_argument("runs", nargs="*", type=Path, help="run directories (td3, retd3 or ddpg) with checkpoints/")
+    p.add_argument("--merge", type=Path, nargs="+", default=[], metavar="JSON",
+                   help="q_bias.json files measured before (on another machine, say): their runs join the table "
+                        "and figure, in the order given, before the runs measured now")
     p.add_argument("--out", type=Path, required=True, help="folder for q_bias.json, q_bias.md and q_bias.png")
     p.add_argument("--episodes", type=int, default=None, help="episodes per seed (default the run's eval_episodes)")
     p.add_argument("--tail", choices=TAILS, default="truncate", help="how truncation is handled (see above)")
@@ -417,10 +443,15 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: list[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    p = parser()
+    args = p.parse_args(argv)
+    if not args.runs and not args.merge:
+        p.error("give run directories to measure, --merge q_bias.json files, or both")
     try:
-        results = [bias_over_training(r, args.episodes, args.tail, args.tolerance, args.critics, args.steps)
-                   for r in args.runs]
+        results = merged(args.merge)
+        results += [bias_over_training(r, args.episodes, args.tail, args.tolerance, args.critics, args.steps)
+                    for r in args.runs]
+        check_comparable(results)
     except (ValueError, FileNotFoundError) as e:
         print(f"q_bias: error: {e}", file=sys.stderr)
         return 2

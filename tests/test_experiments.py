@@ -387,7 +387,7 @@ def test_stats_command_refuses_bad_flags(tmp_path, capsys, args, message):
 # --- Q-estimation bias from the runs' checkpoints ----------------------------------------------------
 
 
-def test_q_bias_of_the_runs_checkpoints(exp, tmp_path):
+def test_q_bias_of_the_runs_checkpoints(exp, tmp_path, capsys):
     from retd3_jax import q_bias
 
     # The restored policy rolled out from the evaluation's keys is the final evaluation's episode.
@@ -419,6 +419,20 @@ def test_q_bias_of_the_runs_checkpoints(exp, tmp_path):
             assert p["bias"]["target"] <= p["bias"]["mean"] + 1e-6  # a pair's min is below the ensemble mean
     assert "| RE-TD3 (N=4) | 320 | 2 |" in (out / "q_bias.md").read_text()
     _nonblank(out / "q_bias.png")
+
+    # Runs measured apart (one per machine, say) make the same table once merged.
+    parts = [tmp_path / "a.json", tmp_path / "b.json"]
+    for part, result in zip(parts, results):
+        part.write_text(json.dumps([result]))
+    assert q_bias.main(["--merge", *map(str, parts), "--out", str(tmp_path / "merged")]) == 0
+    assert json.loads((tmp_path / "merged" / "q_bias.json").read_text()) == results
+    assert (tmp_path / "merged" / "q_bias.md").read_text() == (out / "q_bias.md").read_text()
+    parts[1].write_text(json.dumps([{**results[1], "tail": "truncate"}]))
+    assert q_bias.main(["--merge", *map(str, parts), "--out", str(tmp_path / "mixed")]) == 2
+    assert "differ in tail (extend, truncate)" in capsys.readouterr().err
+    parts[1].write_text(json.dumps({"runs": []}))
+    assert q_bias.main(["--merge", str(parts[1]), "--out", str(tmp_path / "mixed")]) == 2
+    assert "not a q_bias.json" in capsys.readouterr().err
 
 
 # --- figure data -----------------------------------------------------------------------------------
