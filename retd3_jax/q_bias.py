@@ -375,28 +375,62 @@ def markdown(results: Sequence[dict[str, Any]]) -> str:
                   f"(gamma {r0['gamma']:g}; states with gamma^(L - t) <= {r0['tolerance']:g}, H = {r0['horizon']}, "
                   f"or in an episode that fell; tail: {r0['tail']}), mean ± population std over seeds; "
                   "target-style: the algorithm's own reduction of its critics (retd3_jax/q_bias.py)."]
+    lines += less_biased(results)
     return "\n".join(lines) + "\n"
 
 
+def less_biased(results: Sequence[dict[str, Any]]) -> list[str]:
+    """Verdicts at each run's last checkpoint on |relative bias, target-style| per seed, every run
+    against the TD3 run (else the first): rliable's probability of improvement, lower |bias| better."""
+    from retd3_jax import stats
+
+    if len(results) < 2:
+        return []
+    reference = next((r for r in results if r["algo"] == "td3"), results[0])
+
+    def scores(r):
+        return [abs(p["relative_bias"]["target"]) for p in r["checkpoints"][-1]["per_seed"]]
+
+    lines = ["", f"Less biased at the last checkpoint than {label(reference)} (|relative bias, target-style| per "
+                 "seed; \">\" reads \"less biased than\"; 95 % stratified-bootstrap intervals, rliable):", ""]
+    for r in results:
+        if r is not reference:
+            lines.append("- " + stats.verdict(label(r), scores(r), label(reference), scores(reference),
+                                              higher_is_better=False).text)
+    return lines
+
+
 def figure(results: Sequence[dict[str, Any]], path: Path) -> Path:
-    """Bias against env steps per run: target-style (solid) and ensemble mean (dashed), ± std over seeds."""
+    """Per run, one colour: the bias against env steps (target-style solid, ensemble mean dashed) and
+    the relative target-style bias, ± std over seeds."""
     from retd3_jax.figures import pyplot
 
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(7, 4.2), dpi=100)
-    for r in results:
+    fig, (ax, rel) = plt.subplots(1, 2, figsize=(11, 4.2), dpi=100)
+    for i, r in enumerate(results):
+        colour = f"C{i}"
         x = [c["env_steps"] for c in r["checkpoints"]]
         for name, style in (("target", "-"), ("mean", "--")):
             m = np.array([c["bias"][name]["mean"] for c in r["checkpoints"]])
             s = np.array([c["bias"][name]["std"] for c in r["checkpoints"]])
-            (line,) = ax.plot(x, m, style, marker="o", ms=3, label=f"{label(r)}, {name}")
-            ax.fill_between(x, m - s, m + s, color=line.get_color(), alpha=0.15, lw=0)
-    ax.axhline(0.0, color="k", lw=0.8)
-    ax.set_xlabel("env steps (per seed)")
+            ax.plot(x, m, style, color=colour, marker="o", ms=3,
+                    label=label(r) if name == "target" else None)
+            if name == "target":
+                ax.fill_between(x, m - s, m + s, color=colour, alpha=0.12, lw=0)
+        m = 100 * np.array([c["relative_bias"]["target"]["mean"] for c in r["checkpoints"]])
+        s = 100 * np.array([c["relative_bias"]["target"]["std"] for c in r["checkpoints"]])
+        rel.plot(x, m, "-", color=colour, marker="o", ms=3, label=label(r))
+        rel.fill_between(x, m - s, m + s, color=colour, alpha=0.12, lw=0)
+    for a in (ax, rel):
+        a.axhline(0.0, color="k", lw=0.8)
+        a.set_xlabel("env steps (per seed)")
+        a.grid(alpha=0.3)
     ax.set_ylabel("Q - Monte-Carlo return")
-    ax.set_title("Q-estimation bias at visited states (mean ± std over seeds)", fontsize=10)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=7)
+    ax.set_title("bias: target-style (solid), ensemble mean (dashed)", fontsize=10)
+    rel.set_ylabel("(Q - G) / mean |G|  (%)")
+    rel.set_title("relative bias, target-style", fontsize=10)
+    ax.legend(fontsize=8)
+    fig.suptitle("Q-estimation bias at visited states (mean ± std over seeds)", fontsize=11)
     fig.tight_layout()
     fig.savefig(path)
     plt.close(fig)

@@ -417,7 +417,10 @@ def test_q_bias_of_the_runs_checkpoints(exp, tmp_path, capsys):
             critics = [p["bias"][f"critic_{i}"] for i in range(r["n_critics"])]
             assert p["bias"]["mean"] == pytest.approx(np.mean(critics), abs=1e-4)
             assert p["bias"]["target"] <= p["bias"]["mean"] + 1e-6  # a pair's min is below the ensemble mean
-    assert "| RE-TD3 (N=4) | 320 | 2 |" in (out / "q_bias.md").read_text()
+    table = (out / "q_bias.md").read_text()
+    assert "| RE-TD3 (N=4) | 320 | 2 |" in table
+    verdicts = table.split("Less biased at the last checkpoint than TD3")[1].strip().splitlines()[2:]
+    assert len(verdicts) == 1 and "RE-TD3 (N=4)" in verdicts[0] and "(95 % CI, 2 vs 2 seeds)" in verdicts[0]
     _nonblank(out / "q_bias.png")
 
     # Runs measured apart (one per machine, say) make the same table once merged.
