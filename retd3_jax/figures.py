@@ -445,19 +445,28 @@ SEED_METRICS = (
     SeedMetric("final_return", "final evaluation return", True, ".0f"),
     SeedMetric("walking_rate", "walking rate", True, ".2f"),
     SeedMetric("steps_to_walk", "env steps to walk", False, ",.0f"),
+    # The gait of the final evaluation (the paper's Figures 8 and 9): mean over the seed's episodes.
+    SeedMetric("com_band", "COM band (cm)", False, ".1f"),
+    SeedMetric("y_deviation", "max |y| (m)", False, ".2f"),
 )
+# The summary's keys of the gait scores, and their factor into the table's units.
+GAIT_KEYS = {"com_band": ("eval_com_band", 100.0), "y_deviation": ("eval_y_deviation", 1.0)}
 
 
 def seed_scores(run: Run) -> dict[str, np.ndarray]:
     """Per-seed scores of a finished run, in the order of `run.seeds`: final_return (the final
     evaluation, summary.json), walking_rate (the final evaluation's eval_walking_rate) and
     steps_to_walk (env steps of the seed's first evaluation with eval_walking_rate >=
-    walking.WALKING_RATE_TO_WALK; stats.NEVER if none had). The last two only for runs that record
-    eval_walking_rate."""
+    walking.WALKING_RATE_TO_WALK; stats.NEVER if none had), only for runs that record
+    eval_walking_rate; com_band (cm) and y_deviation (m, the episodes' max |y|), the final
+    evaluation's means, where summary.json has them."""
     from retd3_jax import stats
 
     per_seed = run.summary["per_seed"]
     out = {"final_return": np.array([p["eval_return"] for p in per_seed], float)}
+    for key, (summary_key, factor) in GAIT_KEYS.items():
+        if all(summary_key in p for p in per_seed):
+            out[key] = factor * np.array([p[summary_key] for p in per_seed], float)
     evals = [r for r in run.rows if np.isfinite(r.get(WALKING_RATE, math.nan))]
     final_steps = float(run.summary["env_steps"])
     rates, steps_to_walk = [], []
@@ -554,28 +563,35 @@ def _improvement_cell(report: dict[str, Any], m: SeedMetric, label: str) -> str:
     return f"{v.estimate.text('.2f')} {'**' + v.better + '**' if v.better else 'not separated'}"
 
 
+def _cell_title(m: SeedMetric) -> str:
+    return m.title.replace("|", "\\|")  # a table cell's own pipes
+
+
 def stats_markdown(report: dict[str, Any]) -> str:
     b, ref = report["bootstrap"], report["reference"]
     level = f"{100 * b['confidence']:g} %"
+    # A score no learner has gets no column.
+    shown = [m for m in SEED_METRICS if any(m.key in e["iqm"] for e in report["learners"].values())]
     lines = [
-        f"| learner | seeds | env steps | {' | '.join(m.title + ' IQM [' + level + ' CI]' for m in SEED_METRICS)} |",
-        "| --- | --- | --- |" + " --- |" * len(SEED_METRICS),
+        f"| learner | seeds | env steps | {' | '.join(_cell_title(m) + ' IQM [' + level + ' CI]' for m in shown)} |",
+        "| --- | --- | --- |" + " --- |" * len(shown),
     ]
     for label, e in report["learners"].items():
         lines.append(f"| {label} | {len(e['seeds'])} | {e['env_steps']:,} | "
-                     + " | ".join(_iqm_cell(e, m) for m in SEED_METRICS) + " |")
+                     + " | ".join(_iqm_cell(e, m) for m in shown) + " |")
     lines += ["", f"P(learner > {ref}), the probability that a random seed of the learner does better than a "
                   f"random seed of {ref}, with its {level} interval, and which of the two the interval "
                   "separates (\"not separated\": it contains 0.5):", "",
-              f"| learner | {' | '.join(m.title for m in SEED_METRICS)} |", "| --- |" + " --- |" * len(SEED_METRICS)]
+              f"| learner | {' | '.join(_cell_title(m) for m in shown)} |", "| --- |" + " --- |" * len(shown)]
     for label in report["learners"]:
         if label != ref:
-            lines.append(f"| {label} | " + " | ".join(_improvement_cell(report, m, label) for m in SEED_METRICS) + " |")
-    verdicts = [(m, v) for m in SEED_METRICS for v in report["improvement"].get(m.key, {}).values()]
+            lines.append(f"| {label} | " + " | ".join(_improvement_cell(report, m, label) for m in shown) + " |")
+    verdicts = [(m, v) for m in shown for v in report["improvement"].get(m.key, {}).values()]
     # Pairs with the reference are listed already (stats.json keeps every pair).
-    verdicts += [(m, v) for m in SEED_METRICS for v in report["pairs"].get(m.key, []) if ref not in (v.a, v.b)]
+    verdicts += [(m, v) for m in shown for v in report["pairs"].get(m.key, []) if ref not in (v.a, v.b)]
+    lower = [m.title for m in shown if not m.higher_is_better]
     if verdicts:
-        lines += ["", "Verdicts (\">\" reads \"does better than\"; for env steps to walk, fewer):", ""]
+        lines += ["", f"Verdicts (\">\" reads \"does better than\"; for {', '.join(lower)}: lower):", ""]
         lines += [f"- {m.title}: {v.text}" for m, v in verdicts]
     lines += [
         "",
@@ -586,7 +602,9 @@ def stats_markdown(report: dict[str, Any]) -> str:
         f"standard. Env steps to walk: the first evaluation (metrics.csv) with {WALKING_RATE} >= "
         f"{walking.WALKING_RATE_TO_WALK:g}; in brackets the seeds that got there. A seed that never did counts as "
         "its run's env steps in the IQM (so an IQM marked ≥ is a lower bound) and as worse than any time "
-        "in P(learner > reference). n/a: the run records no walking rate.",
+        "in P(learner > reference). COM band (max - min centre-of-mass height over an episode) and max |y| "
+        "(the episode's largest distance from the start line): the final evaluation's means over the seed's "
+        "episodes (summary.json). n/a: the run records no walking rate.",
     ]
     return "\n".join(lines) + "\n"
 
@@ -638,7 +656,7 @@ def stats_figures(report: dict[str, Any], out: Path) -> tuple[list[Path], dict[s
     plt.close(fig)
 
     bootstrap = stats.Bootstrap(**report["bootstrap"])
-    profiled = [m for m in shown if m.key != "steps_to_walk"]
+    profiled = [m for m in shown if m.higher_is_better]  # a profile counts the seeds above a threshold
     fig, axes = plt.subplots(1, len(profiled), figsize=(6 * len(profiled), 4.2), dpi=100, squeeze=False)
     numbers = {}
     for ax, m in zip(axes[0], profiled):

@@ -314,6 +314,30 @@ def _write_run(run_dir: Path, algo: str, n_critics: int, returns: list[float], r
     return run_dir
 
 
+def test_stats_tables_the_gait_lower_is_better(tmp_path):
+    # TD3's seeds keep a 2 cm COM band and 0.1 m of drift, RE-TD3's 4 cm and 0.5 m: TD3 is better on both.
+    runs = []
+    for name, algo, n, band, y in (("retd3_n4", "retd3", 4, 0.04, 0.5), ("td3", "td3", 2, 0.02, 0.1)):
+        run = _write_run(tmp_path / "exp" / name, algo, n, [100.0 + i for i in range(6)], None)
+        summary = json.loads((run / "summary.json").read_text())
+        for i, p in enumerate(summary["per_seed"]):
+            p.update(eval_com_band=band + 0.001 * i, eval_y_deviation=y + 0.01 * i)
+        (run / "summary.json").write_text(json.dumps(summary))
+        runs.append(run)
+    out = tmp_path / "stats"
+    assert experiments.main(["stats", "--runs", str(tmp_path / "exp"), "--out", str(out), *BOOTSTRAP]) == 0
+    report = json.loads((out / "stats.json").read_text())
+    assert report["learners"]["TD3"]["per_seed"]["com_band"] == pytest.approx([2.0 + 0.1 * i for i in range(6)])
+    for key in ("com_band", "y_deviation"):
+        verdict = report["improvement"][key]["TD3"]
+        assert verdict["better"] == "TD3" and verdict["p"]["point"] == 1.0
+    md = (out / "stats.md").read_text()
+    assert "| COM band (cm) IQM [95 % CI] | max \\|y\\| (m) IQM [95 % CI] |" in md
+    assert "- COM band (cm): TD3 > RE-TD3: P(TD3 > RE-TD3) = 1.00" in md
+    assert "for env steps to walk, COM band (cm), max |y| (m): lower" not in md  # no walking rate: no such column
+    assert "for COM band (cm), max |y| (m): lower" in md
+
+
 def test_stats_command_on_known_runs(tmp_path, capsys):
     # RE-TD3: seeds 0-6 walk from 2,000 env steps, seeds 7-9 never (rate 0.5); TD3 dominates it
     # on every score; SAC has RE-TD3's returns, in another order, and no walking rate.

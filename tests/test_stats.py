@@ -167,7 +167,7 @@ def test_the_interval_figure_keeps_its_title_and_tick_labels_apart():
     fig.canvas.draw()
     renderer = fig.canvas.get_renderer()
     axes = fig.axes
-    assert [ax.get_title() for ax in axes] == [m.title for m in figures.SEED_METRICS]
+    assert [ax.get_title() for ax in axes] == [m.title for m in figures.SEED_METRICS if m.key in per_metric]
     (suptitle,) = [t.get_window_extent(renderer) for t in fig.texts if t.get_text().startswith("IQM and 95 %")]
     assert all(suptitle.y0 >= ax.title.get_window_extent(renderer).y1 for ax in axes)
     for left, right in zip(axes, axes[1:]):  # each panel with its drawn tick labels clear of the next
