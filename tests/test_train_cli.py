@@ -306,8 +306,10 @@ def test_a_run_writes_every_artefact(finished_run):
     assert set(seconds) == {"build", "init", "compile", "train", "evaluate", "checkpoint", "finish"}
     assert all(v >= 0 for v in seconds.values()) and seconds["compile"] > 0 and seconds["train"] > 0
     assert sum(seconds.values()) <= summary["wall_clock_s"] + 1e-3
-    # nothing large goes untimed (on the GPU 4.5 s once did: the keys and the checkpoint manager)
-    assert sum(seconds.values()) >= 0.9 * summary["wall_clock_s"], (seconds, summary["wall_clock_s"])
+    # Nothing large goes untimed (on the GPU 4.5 s of 15 once did: the keys and the checkpoint
+    # manager, 30 %). The untimed glue between phases grows with load: 18 % of this run with two
+    # other processes busy on a 2-core CPU.
+    assert sum(seconds.values()) >= 0.75 * summary["wall_clock_s"], (seconds, summary["wall_clock_s"])
     # The launch's timeline keeps its causal order: what waits for what is read from it.
     t = summary["timeline_s"]
     assert t["built"] <= t["chunk lowered"] <= t["chunk compiled"] <= t["training starts"], t
