@@ -451,9 +451,9 @@ def merged(paths: Sequence[Path]) -> list[dict[str, Any]]:
     return results
 
 
-def check_comparable(results: Sequence[dict[str, Any]]) -> None:
+def check_comparable(results: Sequence[dict[str, Any]], keys: Sequence[str] = ("gamma", "tolerance", "tail", "critics")) -> None:
     """One table holds biases measured the same way only."""
-    for key in ("gamma", "tolerance", "tail", "critics"):
+    for key in keys:
         values = sorted({str(r[key]) for r in results})
         if len(values) > 1:
             raise ValueError(f"the runs differ in {key} ({', '.join(values)}); their biases do not compare")
@@ -483,6 +483,9 @@ def main(argv: list[str] | None = None) -> int:
         p.error("give run directories to measure, --merge q_bias.json files, or both")
     try:
         results = merged(args.merge)
+        if results and args.runs:  # before the measurement: a mismatch found after it wastes it
+            check_comparable(results + [{"tail": args.tail, "tolerance": args.tolerance, "critics": args.critics}],
+                             keys=("tolerance", "tail", "critics"))
         results += [bias_over_training(r, args.episodes, args.tail, args.tolerance, args.critics, args.steps)
                     for r in args.runs]
         check_comparable(results)
