@@ -77,6 +77,7 @@ def test_a_signal_while_compiling_ends_the_run_cleanly(tmp_path, monkeypatch, ca
         return compile_lowered(self, *args, **kwargs)
 
     monkeypatch.setattr(jax.stages.Lowered, "compile", signalled_compile)
+    handler_before = signal.getsignal(signal.SIGINT)  # pytest's default, or SIG_IGN in an xdist worker
     assert train.main(SMALL + ["--total-steps", "100000", "--logdir", str(tmp_path), "--run-name", "c"]) == 130
     out, err = capsys.readouterr()
     assert ("SIGINT: stopping before training begins; an XLA compile under way finishes first (up to a minute or "
@@ -84,7 +85,7 @@ def test_a_signal_while_compiling_ends_the_run_cleanly(tmp_path, monkeypatch, ca
     assert "stopped before training began; no checkpoint yet" in out and "compiled the training chunk" not in out
     run = tmp_path / "c"
     assert not _checkpoint_steps(run) and json.loads((run / "config.json").read_text())["num_envs"] == 8
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # the process's handlers are back
+    assert signal.getsignal(signal.SIGINT) is handler_before  # the process's handlers are back
 
 
 def test_a_signal_during_an_import_waits_for_the_import_to_finish(tmp_path, monkeypatch):
