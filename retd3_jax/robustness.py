@@ -2,6 +2,7 @@
 
     python -m retd3_jax.robustness --policy A.npz [--policy NAME=B.npz ...] --episodes 100 --out DIR
         [--sim mjx pybullet] [--conditions flat rough_5cm ...] [--steps 600] [--seed 0] [--workers N]
+    python -m retd3_jax.robustness --merge mjx/robustness.json pybullet/robustness.json --out DIR   # run apart
 
 Each policy runs under its own env config (from its file's spec: action scale, generator, reward,
 termination, start noise), with the terrain and perturbation groups replaced by the condition's
@@ -358,10 +359,37 @@ def write_outputs(result: dict[str, Any], out: Path) -> list[Path]:
 
 
 # --- command line ----------------------------------------------------------------------------------
+def merged(paths: list[Path]) -> dict[str, Any]:
+    """One result from robustness.json files written apart (MJX on a GPU, PyBullet on a CPU, say):
+    their cells and episodes in the order given; a cell present twice is refused."""
+    result: dict[str, Any] = {"cells": [], "episodes": {}}
+    for path in paths:
+        try:
+            loaded = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise ValueError(f"--merge {path}: cannot read it ({e})") from None
+        if not (isinstance(loaded, dict) and isinstance(loaded.get("cells"), list) and isinstance(loaded.get("episodes"), dict)):
+            raise ValueError(f"--merge {path}: not a robustness.json (no 'cells' and 'episodes')")
+        if loaded.get("walking_standard", WALKING) != WALKING:
+            raise ValueError(f"--merge {path}: judged by another walking standard ({loaded['walking_standard']})")
+        for key in ("walking_standard", "criteria", "conditions", "seed"):
+            result.setdefault(key, loaded.get(key))
+        for cell in loaded["cells"]:
+            key = f"{cell['condition']}/{cell['policy']}/{cell['sim']}"
+            if key in result["episodes"]:
+                raise ValueError(f"--merge {path}: the cell {key} is in an earlier file too")
+            result["cells"].append(cell)
+            result["episodes"][key] = loaded["episodes"].get(key, [])
+    return result
+
+
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--policy", action="append", required=True, metavar="[NAME=]PATH",
+    ap.add_argument("--policy", action="append", default=[], metavar="[NAME=]PATH",
                     help="a policy file or run directory; repeat for more policies")
+    ap.add_argument("--merge", type=Path, nargs="+", default=[], metavar="JSON",
+                    help="robustness.json files evaluated before: their cells join the table and heat map, "
+                         "before the cells evaluated now")
     ap.add_argument("--episodes", type=int, default=100, help="episodes per condition, policy and simulator")
     ap.add_argument("--out", type=Path, required=True, help="directory for the table, heat map and per-episode JSON")
     ap.add_argument("--sim", nargs="+", default=list(SIMS), help=f"simulators, from {list(SIMS)}")
@@ -370,6 +398,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--seed", type=int, default=0, help="MJX episodes from PRNGKey(seed); PyBullet episode k from seed + k")
     ap.add_argument("--workers", type=int, default=1, help="processes for the PyBullet episodes")
     args = ap.parse_args(argv)
+    if not args.policy and not args.merge:
+        ap.error("give --policy to evaluate, --merge robustness.json files, or both")
     for flag in ("episodes", "workers"):
         if getattr(args, flag) < 1:
             ap.error(f"--{flag} must be at least 1, got {getattr(args, flag)}")
@@ -391,9 +421,16 @@ def main(argv: list[str] | None = None) -> int:
         print("--policy: two policies share a name; name them NAME=PATH", file=sys.stderr)
         return 2
     try:
-        result = evaluate(policies, {c: CONDITIONS[c] for c in args.conditions}, tuple(args.sim), args.episodes,
-                          args.steps, args.seed, args.workers)
-    except policy_file.PolicyFileError as e:
+        result = merged(args.merge)
+        if policies:
+            for name in policies:
+                if any(c["policy"] == name for c in result["cells"]):
+                    raise ValueError(f"--policy {name}: a merged file has cells of that name already; name it NAME=PATH")
+            evaluated = evaluate(policies, {c: CONDITIONS[c] for c in args.conditions}, tuple(args.sim), args.episodes,
+                                 args.steps, args.seed, args.workers)
+            result = {**evaluated, "cells": result["cells"] + evaluated["cells"],
+                      "episodes": {**result["episodes"], **evaluated["episodes"]}}
+    except (policy_file.PolicyFileError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     for path in write_outputs(result, args.out):

@@ -532,7 +532,7 @@ def test_robustness_runs_end_to_end_on_a_tiny_matrix(zero_policy, flat, slope_en
     assert len(json.loads((tmp_path / "robustness.json").read_text())["episodes"]["slope/zero/pybullet"]) == 2
 
 
-def test_robustness_command_line(zero_policy, flat, tmp_path):
+def test_robustness_command_line(zero_policy, flat, tmp_path, capsys):
     out = tmp_path / "out"
     assert robustness.main(["--policy", f"A={zero_policy}", "--policy", str(zero_policy), "--episodes", "2",
                             "--steps", "3", "--conditions", "flat", "--sim", "mjx", "pybullet", "--out", str(out)]) == 0
@@ -540,3 +540,25 @@ def test_robustness_command_line(zero_policy, flat, tmp_path):
     assert len(rows) == 1 + 2 * 2 and any(",zero," in r for r in rows) and any(",A," in r for r in rows)
     with pytest.raises(SystemExit):
         robustness.main(["--policy", str(zero_policy), "--out", str(out), "--conditions", "lava"])
+
+    # cells evaluated apart join one table: the PyBullet cells of a run beside a fresh MJX one
+    merged_out = tmp_path / "merged"
+    assert robustness.main(["--merge", str(out / "robustness.json"), "--policy", f"B={zero_policy}", "--episodes", "2",
+                            "--steps", "3", "--conditions", "flat", "--sim", "mjx", "--out", str(merged_out)]) == 0
+    merged_rows = (merged_out / "robustness.csv").read_text().strip().splitlines()
+    assert merged_rows[:5] == rows and merged_rows[5].startswith("flat,walking,B,mjx,2,")
+    table = (merged_out / "robustness.md").read_text()
+    assert "A (pybullet)" in table and "B (mjx)" in table
+    episodes = json.loads((merged_out / "robustness.json").read_text())["episodes"]
+    assert sorted(episodes) == ["flat/A/mjx", "flat/A/pybullet", "flat/B/mjx", "flat/zero/mjx", "flat/zero/pybullet"]
+    # a cell twice, a name already merged, or a file that is not one are refused with the file named
+    assert robustness.main(["--merge", str(out / "robustness.json"), str(out / "robustness.json"),
+                            "--out", str(tmp_path / "twice")]) == 2
+    assert robustness.main(["--merge", str(out / "robustness.json"), "--policy", f"A={zero_policy}",
+                            "--out", str(tmp_path / "same_name")]) == 2
+    assert robustness.main(["--merge", str(out / "robustness.csv"), "--out", str(tmp_path / "csv")]) == 2
+    err = capsys.readouterr().err
+    assert "flat/A/mjx is in an earlier file too" in err and "--policy A: a merged file has cells" in err
+    assert f"--merge {out / 'robustness.csv'}: cannot read it" in err
+    with pytest.raises(SystemExit):
+        robustness.main(["--out", str(tmp_path / "nothing")])
