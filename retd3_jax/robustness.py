@@ -372,8 +372,9 @@ def merged(paths: list[Path]) -> dict[str, Any]:
             raise ValueError(f"--merge {path}: not a robustness.json (no 'cells' and 'episodes')")
         if loaded.get("walking_standard", WALKING) != WALKING:
             raise ValueError(f"--merge {path}: judged by another walking standard ({loaded['walking_standard']})")
-        for key in ("walking_standard", "criteria", "conditions", "seed"):
+        for key in ("walking_standard", "criteria", "seed"):
             result.setdefault(key, loaded.get(key))
+        result["conditions"] = {**result.get("conditions", {}), **loaded.get("conditions", {})}
         for cell in loaded["cells"]:
             key = f"{cell['condition']}/{cell['policy']}/{cell['sim']}"
             if key in result["episodes"]:
@@ -429,7 +430,8 @@ def main(argv: list[str] | None = None) -> int:
             evaluated = evaluate(policies, {c: CONDITIONS[c] for c in args.conditions}, tuple(args.sim), args.episodes,
                                  args.steps, args.seed, args.workers)
             result = {**evaluated, "cells": result["cells"] + evaluated["cells"],
-                      "episodes": {**result["episodes"], **evaluated["episodes"]}}
+                      "episodes": {**result["episodes"], **evaluated["episodes"]},
+                      "conditions": {**result.get("conditions", {}), **evaluated["conditions"]}}
     except (policy_file.PolicyFileError, ValueError) as e:
         print(f"error: {e}", file=sys.stderr)
         return 2

@@ -549,7 +549,9 @@ def test_robustness_command_line(zero_policy, flat, tmp_path, capsys):
     assert merged_rows[:5] == rows and merged_rows[5].startswith("flat,walking,B,mjx,2,")
     table = (merged_out / "robustness.md").read_text()
     assert "A (pybullet)" in table and "B (mjx)" in table
-    episodes = json.loads((merged_out / "robustness.json").read_text())["episodes"]
+    merged_json = json.loads((merged_out / "robustness.json").read_text())
+    assert list(merged_json["conditions"]) == ["flat"]
+    episodes = merged_json["episodes"]
     assert sorted(episodes) == ["flat/A/mjx", "flat/A/pybullet", "flat/B/mjx", "flat/zero/mjx", "flat/zero/pybullet"]
     # a cell twice, a name already merged, or a file that is not one are refused with the file named
     assert robustness.main(["--merge", str(out / "robustness.json"), str(out / "robustness.json"),
