@@ -2,14 +2,17 @@
 
     python -m retd3_jax.experiments compare --out exp/ --algos retd3 td3 sac ppo ddpg --num-envs 4096
     python -m retd3_jax.experiments ablate-n --out exp/ --n-values 2 3 4 5 6 8 10 --num-envs 4096
+    python -m retd3_jax.experiments tune --out exp/ --algos retd3 td3 sac ppo ddpg --learning-rates 1e-4 3e-4 1e-3
+    python -m retd3_jax.experiments tune-table --runs exp/ --seeds 0 1 2 --out tables/   # from existing runs
     python -m retd3_jax.experiments plot --runs exp/retd3_n4 exp/td3 ...    # re-draw from run dirs
     python -m retd3_jax.experiments stats --runs exp/ --all-pairs    # IQM, intervals, P(improvement) only
     python -m retd3_jax.experiments curves --series RE-TD3=runs/a TD3=runs/b --out curves.png   # runs in progress too
 
 `compare` trains one run directory per algorithm under --out (`<algo>_n<N>` for RE-TD3 and its
 ablations retd3_pair and retd3_mean, the algorithm's name otherwise), `ablate-n` one per N
-(`retd3_n<N>`), each with all --seeds side by side in one jit (`retd3_jax.runner.run`); the same
---out can hold both, and they then share RE-TD3's N = 4 run. A run whose directory already has
+(`retd3_n<N>`), `tune` one per algorithm and learning rate (`<name>_lr<rate>`: the tuning budget,
+`retd3_jax.tuning`), each with all --seeds side by side in one jit (`retd3_jax.runner.run`); the
+same --out can hold compare and ablate-n, and they then share RE-TD3's N = 4 run. A run whose directory already has
 summary.json is skipped, one that was cut off is resumed from its last checkpoint (or restarted if
 it had none), so rerunning the same command continues an interrupted experiment. A directory
 trained with a different config is refused, not reused. Then the figures and tables
@@ -35,6 +38,7 @@ from retd3_jax.config import flag as _flag, parse_integer, parse_json_object
 DEFAULT_ALGOS = ("retd3", "td3", "sac", "ppo", "ddpg")
 DEFAULT_N_VALUES = (2, 3, 4, 5, 6, 8, 10)
 DEFAULT_SEEDS = (0, 1, 2)
+DEFAULT_LEARNING_RATES = (1e-4, 3e-4, 1e-3)
 # Keys a finished or cut-off run may differ in from the experiment's config and still be reused.
 REUSABLE_DIFFERENCES = ("progress", "keep_checkpoints")
 # config.defaults() keys that are not plain pass-through flags here.
@@ -143,12 +147,20 @@ def parser() -> argparse.ArgumentParser:
                        formatter_class=argparse.RawDescriptionHelpFormatter)
     a.add_argument("--n-values", type=parse_integer, nargs="+", default=list(DEFAULT_N_VALUES),
                    help=f"ensemble sizes (default {' '.join(map(str, DEFAULT_N_VALUES))})")
-    for s in (c, a):
+    t = sub.add_parser("tune", help="train every algorithm at several learning rates, then tabulate the best",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    t.add_argument("--algos", nargs="+", default=list(DEFAULT_ALGOS), help=f"algorithms (default {' '.join(DEFAULT_ALGOS)})")
+    t.add_argument("--n-critics", type=parse_integer, default=None,
+                   help="the N of retd3, retd3_pair and retd3_mean (default the runner's, 4)")
+    t.add_argument("--learning-rates", type=float, nargs="+", default=list(DEFAULT_LEARNING_RATES),
+                   help="Adam rates: actor and critic together (PPO: its one rate) "
+                        f"(default {' '.join(f'{v:g}' for v in DEFAULT_LEARNING_RATES)})")
+    for s in (c, a, t):
         s.add_argument("--out", type=Path, required=True, help="experiment directory: one run directory per run in it")
         s.add_argument("--no-plot", dest="plot", action="store_false", help="train only")
         s.add_argument("--dry-run", action="store_true", help="print what would be trained, skipped or resumed, and stop")
         add_training_flags(s)
-        add_figure_flags(s)
+        (add_stats_flags if s is t else add_figure_flags)(s)  # tune draws no gait figures
 
     pl = sub.add_parser("plot", help="figures and tables from existing run directories")
     pl.add_argument("--runs", nargs="+", type=Path, required=True,
@@ -169,6 +181,15 @@ def parser() -> argparse.ArgumentParser:
     st.add_argument("--mode", choices=["auto", "compare", "ablate-n"], default="auto",
                     help="labels: as for plot")
     add_stats_flags(st)
+
+    tt = sub.add_parser("tune-table", help="the tuning tables and figure from existing run directories")
+    tt.add_argument("--runs", nargs="+", type=Path, required=True,
+                    help="run directories, or folders of them (every finished run inside)")
+    tt.add_argument("--out", type=Path, default=None,
+                    help="output folder (default <common parent of the runs>/figures/tune)")
+    tt.add_argument("--seeds", type=parse_integer, nargs="+", default=None,
+                    help="only these seeds of every run (default all; every run must have the same)")
+    add_stats_flags(tt)
 
     cu = sub.add_parser("curves", help="evaluation curves of runs, finished or still training, or of metrics CSVs")
     cu.add_argument("--series", nargs="+", required=True, metavar="[LABEL=]PATH[,PATH...]",
@@ -223,7 +244,7 @@ def common_overrides(args: argparse.Namespace) -> dict[str, Any]:
 
     out = {k: getattr(args, k) for k in config.defaults() if k not in OWN_FLAGS and getattr(args, k, None) is not None}
     out.setdefault("seeds", list(DEFAULT_SEEDS))
-    out.setdefault("snapshots", True)
+    out.setdefault("snapshots", args.command != "tune")  # only the gait figures use them
     return out
 
 
@@ -240,15 +261,33 @@ def plan(args: argparse.Namespace) -> list[tuple[str, dict[str, Any]]]:
             o = dict(base, algo=algo)
             if algo in ENSEMBLE_ALGORITHMS and args.n_critics is not None:
                 o["n_critics"] = args.n_critics
-            requests.append((algo, o))
+            requests.append((algo, o, ""))
+        unused = set(per_algo) - set(args.algos)
+    elif args.command == "tune":
+        from retd3_jax.tuning import rate_text
+
+        for key in ("actor_lr", "critic_lr"):
+            if key in base:
+                raise ExperimentError(f"{_flag(key)}: tune sets the learning rates itself (--learning-rates)")
+        if any(v <= 0 for v in args.learning_rates):
+            raise ExperimentError(f"--learning-rates: every rate must be positive, got {args.learning_rates}")
+        requests = []
+        for algo in args.algos:
+            for lr in args.learning_rates:
+                o = dict(base, algo=algo, actor_lr=lr)
+                if algo != "ppo":  # PPO's one rate is actor_lr
+                    o["critic_lr"] = lr
+                if algo in ENSEMBLE_ALGORITHMS and args.n_critics is not None:
+                    o["n_critics"] = args.n_critics
+                requests.append((algo, o, f"_lr{rate_text(lr)}"))
         unused = set(per_algo) - set(args.algos)
     else:
-        requests = [("retd3", dict(base, algo="retd3", n_critics=n)) for n in args.n_values]
+        requests = [("retd3", dict(base, algo="retd3", n_critics=n), "") for n in args.n_values]
         unused = set(per_algo) - {"retd3"}
     if unused:
         raise ExperimentError(f"--algo-config names algorithms not in this experiment: {sorted(unused)}")
     planned: list[tuple[str, dict[str, Any]]] = []
-    for algo, o in requests:
+    for algo, o, suffix in requests:
         extra = per_algo.get(algo, {})
         if not isinstance(extra, dict):
             raise ExperimentError(f"--algo-config {algo}: expected a JSON object, got {extra!r}")
@@ -257,9 +296,9 @@ def plan(args: argparse.Namespace) -> list[tuple[str, dict[str, Any]]]:
             cfg = config.resolve_config(o)
         except (ValueError, KeyError, TypeError) as e:
             raise ExperimentError(f"{algo}: {e.args[0] if isinstance(e, KeyError) else e}") from e
-        name = run_name(cfg)
+        name = run_name(cfg) + suffix
         if any(name == n for n, _ in planned):
-            raise ExperimentError(f"two runs would share the directory {name!r}; list each algorithm or N once")
+            raise ExperimentError(f"two runs would share the directory {name!r}; list each algorithm, N or rate once")
         planned.append((name, cfg))
     return planned
 
@@ -373,6 +412,17 @@ def draw(run_dirs: Sequence[Path], out: Path, mode: str, args: argparse.Namespac
     return result
 
 
+def write_tables(run_dirs: Sequence[Path], out: Path, args: argparse.Namespace) -> None:
+    """The tuning tables and figure (`retd3_jax.tuning`) of `run_dirs` into `out`, printed."""
+    from retd3_jax import tuning
+
+    files = tuning.write_tuning(run_dirs, out, bootstrap_of(args), getattr(args, "seeds", None) if args.command == "tune-table" else None)
+    print(f"tuning tables ({len(run_dirs)} runs) in {out}:")
+    for f in files:
+        print(f"  {f}")
+    print((out / "tuning.md").read_text())
+
+
 def finished_runs(paths: Sequence[Path]) -> list[Path]:
     """The finished runs (with summary.json) among `paths` (run directories or folders of them);
     the others are named as left out."""
@@ -394,6 +444,11 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "curves":
             draw_curves(args)
+            return 0
+        if args.command == "tune-table":
+            finished = finished_runs(args.runs)
+            out = args.out or default_figure_dir(finished, "tune")
+            write_tables(finished, out, args)
             return 0
         if args.command in ("plot", "stats"):
             from retd3_jax import figures
@@ -417,7 +472,10 @@ def main(argv: list[str] | None = None) -> int:
             print("experiment stopped; rerun the same command to continue it", file=sys.stderr)
             return 130
         if args.plot and not args.dry_run:
-            draw(run_dirs, args.out / "figures" / args.command, args.command, args)
+            if args.command == "tune":
+                write_tables(run_dirs, args.out / "figures" / "tune", args)
+            else:
+                draw(run_dirs, args.out / "figures" / args.command, args.command, args)
         return 0
     except (ExperimentError, rundir.RunError, FileNotFoundError, ValueError) as e:
         print(f"experiments: error: {e}", file=sys.stderr)

@@ -540,7 +540,7 @@ def stats_json(report: dict[str, Any]) -> dict[str, Any]:
     """`stats_report` as plain JSON: estimates as {point, low, high[, censored]}, NEVER as null."""
     learners = {label: dict(e, iqm={k: est.as_dict() for k, est in e["iqm"].items()})
                 for label, e in report["learners"].items()}
-    return _json_safe(dict(
+    return json_safe(dict(
         report, learners=learners,
         improvement={k: {label: _verdict_json(v) for label, v in per.items()} for k, per in report["improvement"].items()},
         pairs={k: [_verdict_json(v) for v in per] for k, per in report["pairs"].items()}))
@@ -689,7 +689,7 @@ def write_stats(runs: Sequence[Run], out: Path, bootstrap=None, reference: str |
     report = stats_report(runs, bootstrap, reference, all_pairs)
     paths, profiles = stats_figures(report, out)
     (out / "stats.md").write_text(stats_markdown(report))
-    (out / "stats.json").write_text(json.dumps(dict(stats_json(report), performance_profiles=_json_safe(profiles)),
+    (out / "stats.json").write_text(json.dumps(dict(stats_json(report), performance_profiles=json_safe(profiles)),
                                                indent=1) + "\n")
     return paths + [out / "stats.md", out / "stats.json"]
 
@@ -891,7 +891,7 @@ def make_curves(series: dict[str, Sequence[str | Path]], out: str | Path, x: str
     out = Path(out)
     data = {label: evaluation_series(paths, x) for label, paths in series.items()}
     curves_figure(data, out)
-    out.with_suffix(".json").write_text(json.dumps(_json_safe(data), indent=1) + "\n")
+    out.with_suffix(".json").write_text(json.dumps(json_safe(data), indent=1) + "\n")
     table = curves_markdown(data)
     out.with_suffix(".md").write_text(table)
     return table
@@ -902,11 +902,11 @@ def make_curves(series: dict[str, Sequence[str | Path]], out: str | Path, x: str
 # ------------------------------------------------------------------------------------------------
 
 
-def _json_safe(x: Any) -> Any:
+def json_safe(x: Any) -> Any:
     if isinstance(x, dict):
-        return {str(k): _json_safe(v) for k, v in x.items()}
+        return {str(k): json_safe(v) for k, v in x.items()}
     if isinstance(x, (list, tuple)):
-        return [_json_safe(v) for v in x]
+        return [json_safe(v) for v in x]
     if isinstance(x, (float, np.floating)):
         return float(x) if np.isfinite(x) else None
     if isinstance(x, np.integer):
@@ -945,7 +945,7 @@ def make_all(run_dirs: Sequence[str | Path], out: str | Path, mode: str = "auto"
     rows = table_rows(runs, mode)
     files += bar_figures(rows, out, data, mode)
     (out / "table.md").write_text(table_markdown(rows, mode))
-    (out / "table.json").write_text(json.dumps(_json_safe({"mode": mode, "converge_tolerance": CONVERGE_TOLERANCE,
+    (out / "table.json").write_text(json.dumps(json_safe({"mode": mode, "converge_tolerance": CONVERGE_TOLERANCE,
                                                            "rows": rows}), indent=2) + "\n")
     files += [out / "table.md", out / "table.json"]
     files += write_stats(runs, out, bootstrap, reference, all_pairs)
@@ -958,7 +958,7 @@ def make_all(run_dirs: Sequence[str | Path], out: str | Path, mode: str = "auto"
             files += gait_figures(runs, out, data, gait_steps, gait_count, gait_frames, gait_seconds, video)
         else:
             print(f"gait figures skipped: {skipped}")
-    (out / "figure_data.json").write_text(json.dumps(_json_safe(data), indent=1) + "\n")
+    (out / "figure_data.json").write_text(json.dumps(json_safe(data), indent=1) + "\n")
     files.append(out / "figure_data.json")
     return {"mode": mode, "runs": [str(r.path) for r in runs], "files": [str(f) for f in files],
             "skipped_render": skipped}

@@ -408,6 +408,116 @@ def test_stats_command_refuses_bad_flags(tmp_path, capsys, args, message):
     assert message in capsys.readouterr().err
 
 
+# --- the tuning budget ------------------------------------------------------------------------------
+
+
+def _write_tuned(run_dir: Path, algo: str, lr: float, returns: list[float], rates: list[float], n_critics: int = 2,
+                 critic_lr: float | None = None) -> Path:
+    """A finished run at learning rate `lr` (PPO: actor_lr alone) whose final evaluation gave each
+    seed `returns` and walking `rates`, evaluated at 1,000-3,000 env steps."""
+    _write_run(run_dir, algo, n_critics, returns, {1000: [0.0] * len(rates), 2000: [0.0] * len(rates), 3000: rates})
+    config = json.loads((run_dir / "config.json").read_text())
+    config["actor_lr"] = lr
+    config["critic_lr"] = lr if critic_lr is None else critic_lr
+    if algo == "ppo" and critic_lr is None:
+        config["critic_lr"] = 3e-4  # unused by PPO: its one rate is actor_lr
+    (run_dir / "config.json").write_text(json.dumps(config))
+    return run_dir
+
+
+def test_tune_plans_one_run_per_algorithm_and_rate():
+    args = experiments.parser().parse_args(["tune", "--out", "x", "--algos", "retd3", "ppo", "--learning-rates",
+                                            "1e-4", "1e-3", *TOY])
+    planned = dict(experiments.plan(args))
+    assert list(planned) == ["retd3_n4_lr1e-4", "retd3_n4_lr1e-3", "ppo_lr1e-4", "ppo_lr1e-3"]
+    assert planned["retd3_n4_lr1e-3"]["actor_lr"] == planned["retd3_n4_lr1e-3"]["critic_lr"] == 1e-3
+    assert planned["ppo_lr1e-4"]["actor_lr"] == 1e-4
+    assert not planned["retd3_n4_lr1e-4"]["snapshots"]  # no gait figures to draw
+    assert planned["ppo_lr1e-4"]["num_envs"] == 4 and planned["ppo_lr1e-4"]["seeds"] == [0, 1]
+
+
+@pytest.mark.parametrize("args, message", [
+    (["--actor-lr", "1e-3"], "--actor-lr: tune sets the learning rates itself (--learning-rates)"),
+    (["--learning-rates", "1e-3", "0"], "--learning-rates: every rate must be positive"),
+    (["--learning-rates", "1e-3", "0.001"], "two runs would share the directory 'td3_lr1e-3'"),
+])
+def test_tune_refuses_bad_flags_before_training(tmp_path, monkeypatch, capsys, args, message):
+    monkeypatch.setattr(runner, "run", Spy(runner.run, fail=True))
+    assert experiments.main(["tune", "--algos", "td3", "--out", str(tmp_path / "e"), *TOY, *args]) == 2
+    assert message in capsys.readouterr().err
+    assert not (tmp_path / "e").exists()
+
+
+def test_tune_trains_every_rate_then_tabulates(tmp_path, monkeypatch, capsys):
+    # The runner is replaced by one that writes a finished run whose scores follow the rate:
+    # TD3 walks best at 1e-3, PPO at the default.
+    scores = {("td3", 1e-4): (100.0, 0.0), ("td3", 3e-4): (200.0, 0.25), ("td3", 1e-3): (300.0, 1.0),
+              ("ppo", 1e-4): (100.0, 0.5), ("ppo", 3e-4): (150.0, 0.75), ("ppo", 1e-3): (120.0, 0.5)}
+    calls = []
+
+    def fake_run(cfg, run_dir, resume=False):
+        calls.append(Path(run_dir).name)
+        ret, rate = scores[(cfg["algo"], cfg["actor_lr"])]
+        _write_tuned(Path(run_dir), cfg["algo"], cfg["actor_lr"], [ret + i for i in range(4)], [rate] * 4)
+        return {}
+
+    monkeypatch.setattr(runner, "run", fake_run)
+    out = tmp_path / "e"
+    assert experiments.main(["tune", "--algos", "td3", "ppo", "--out", str(out), *TOY, "--seeds", "0", "1", "2", "3",
+                             *BOOTSTRAP]) == 0
+    assert calls == ["td3_lr1e-4", "td3_lr3e-4", "td3_lr1e-3", "ppo_lr1e-4", "ppo_lr3e-4", "ppo_lr1e-3"]
+    report = json.loads((out / "figures" / "tune" / "tuning.json").read_text())
+    assert report["learners"]["TD3"]["best"] == "1e-3" and report["learners"]["PPO"]["best"] == "3e-4"
+    assert report["learners"]["TD3"]["verdicts"]["walking_rate"]["better"] == "TD3 at 1e-3"
+    assert report["learners"]["PPO"]["verdicts"] == {}
+    assert (out / "figures" / "tune" / "tuning.md").read_text() in capsys.readouterr().out
+    _nonblank(out / "figures" / "tune" / "tuning.png")
+
+
+def test_tune_table_on_known_runs(tmp_path, capsys):
+    exp = tmp_path / "exp"
+    # RE-TD3: 1e-3 and the default walk alike (rates tie), 1e-3 has the higher returns: it is best,
+    # and not separated from the default on the walking rate. Seed 3 of the default run is dropped
+    # by --seeds (it was trained with four).
+    _write_tuned(exp / "retd3_lr1e-4", "retd3", 1e-4, [50.0, 60.0, 70.0], [0.0, 0.0, 0.0], n_critics=4)
+    _write_tuned(exp / "retd3_lr3e-4", "retd3", 3e-4, [100.0, 110.0, 120.0, 999.0], [1.0, 0.5, 1.0, 0.0], n_critics=4)
+    _write_tuned(exp / "retd3_lr1e-3", "retd3", 1e-3, [130.0, 140.0, 150.0], [1.0, 1.0, 0.5], n_critics=4)
+    _write_tuned(exp / "ppo_lr1e-3", "ppo", 1e-3, [10.0, 20.0, 30.0], [0.25, 0.25, 0.25])
+    out = tmp_path / "t"
+    rc = experiments.main(["tune-table", "--runs", str(exp), "--seeds", "0", "1", "2", "--out", str(out), *BOOTSTRAP])
+    assert rc == 0
+    report = json.loads((out / "tuning.json").read_text())
+    re = report["learners"]["RE-TD3"]
+    assert list(re["rates"]) == ["1e-4", "3e-4", "1e-3"] and re["best"] == "1e-3"
+    assert re["rates"]["3e-4"]["per_seed"]["final_return"] == [100.0, 110.0, 120.0]
+    assert re["rates"]["1e-3"]["iqm"]["final_return"]["point"] == pytest.approx(140.0)
+    assert re["rates"]["1e-3"]["iqm"]["walking_rate"]["point"] == pytest.approx(2.5 / 3)
+    assert re["verdicts"]["walking_rate"]["better"] is None  # the same rates, in another order
+    assert re["verdicts"]["final_return"]["p"]["point"] == 1.0
+    assert report["learners"]["PPO"]["best"] == "1e-3" and report["learners"]["PPO"]["verdicts"] == {}
+    md = (out / "tuning.md").read_text()
+    assert "| learner | lr 1e-4 | lr 3e-4 (default) | lr 1e-3 |" in md
+    assert "| PPO | not run | not run | **0.25 [0.25, 0.25]** |" in md
+    assert "- PPO: best at 1e-3; the default was not run." in md
+    assert "- RE-TD3: best at 1e-3. final evaluation return: RE-TD3 at 1e-3 > RE-TD3 at 3e-4" in md
+    _nonblank(out / "tuning.png")
+
+
+def test_tune_table_refuses_unequal_or_off_axis_runs(tmp_path, capsys):
+    a = _write_tuned(tmp_path / "a", "td3", 1e-4, [1.0, 2.0, 3.0], [0.0] * 3)
+    b = _write_tuned(tmp_path / "b", "td3", 1e-3, [1.0, 2.0, 3.0, 4.0], [0.0] * 4)
+    c = _write_tuned(tmp_path / "c", "td3", 1e-3, [1.0, 2.0, 3.0], [0.0] * 3, critic_lr=3e-4)
+    d = _write_tuned(tmp_path / "d", "td3", 1e-4, [1.0, 2.0, 3.0], [0.0] * 3)
+    for runs, extra, message in (
+            ([a, b], [], "unequal budgets: " + str(b) + " has seeds [0, 1, 2, 3]"),
+            ([a, b], ["--seeds", "0", "3"], f"{a}: no seed 3 (it has [0, 1, 2])"),
+            ([a, c], [], f"{c}: actor rate 1e-3 and critic rate 3e-4 differ"),
+            ([a, d], [], f"two runs of TD3 at learning rate 1e-4: {a} and {d}")):
+        rc = experiments.main(["tune-table", "--runs", *map(str, runs), "--out", str(tmp_path / "t"), *extra, *BOOTSTRAP])
+        assert rc == 2
+        assert message in capsys.readouterr().err
+
+
 # --- Q-estimation bias from the runs' checkpoints ----------------------------------------------------
 
 

@@ -1,0 +1,197 @@
+"""The tuning budget: every learner trained at a few learning rates on the same seeds and env steps,
+and the rate each one does best at.
+
+    python -m retd3_jax.experiments tune --out exp/ --algos retd3 td3 sac ppo ddpg --learning-rates 1e-4 3e-4 1e-3
+    python -m retd3_jax.experiments tune-table --runs exp/ runs/td3 ... --seeds 0 1 2 --out tables/
+
+A run's learning rate is the one Adam rate the sweep sets: PPO's (`actor_lr`, which trains its
+policy and value networks together), or the off-policy learners' actor and critic rates set to one
+value (a run whose two rates differ is not on this axis and is refused). A learner is an algorithm
+(with its N for RE-TD3 and its ablations, when more than one N is among the runs).
+
+Each learner's best rate: the highest IQM walking rate over the seeds, ties broken by the IQM final
+evaluation return. Where that is not the default rate, P(best > default) on both scores says whether
+the seeds can tell the two apart (`retd3_jax.stats.verdict`). The comparison is fair only at equal
+budgets, so runs with different env steps or seeds are refused (`--seeds` in `tune-table` picks
+the shared seeds out of runs trained with more).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+
+from retd3_jax import figures, stats
+
+DEFAULT_LEARNING_RATE = 3e-4  # config.py's default actor and critic rates, and PPO's
+SCORES = tuple(m for m in figures.SEED_METRICS if m.key in ("final_return", "walking_rate"))
+
+
+def rate_text(lr: float) -> str:
+    """A learning rate as people write it: 3e-4, 1e-3, 2.5e-4."""
+    exponent = math.floor(math.log10(lr))
+    mantissa = round(lr / 10 ** exponent, 3)
+    if mantissa >= 10:  # 9.9996e-4 rounds up to 1e-3
+        mantissa, exponent = mantissa / 10, exponent + 1
+    return f"{mantissa:g}e{exponent}"
+
+
+def learning_rate(run: figures.Run) -> float:
+    """The run's learning rate on the sweep's axis; ValueError naming the run if it has none."""
+    actor = float(run.config["actor_lr"])
+    if run.algo == "ppo":
+        return actor
+    critic = float(run.config["critic_lr"])
+    if not math.isclose(actor, critic, rel_tol=1e-9):
+        raise ValueError(f"{run.path}: actor rate {rate_text(actor)} and critic rate {rate_text(critic)} differ; the sweep sets both "
+                         "to one value")
+    return actor
+
+
+def restrict(run: figures.Run, seeds: Sequence[int]) -> figures.Run:
+    """`run` with only `seeds` (its summary's per-seed results and its metrics.csv rows);
+    ValueError naming the run and the seeds it lacks."""
+    missing = sorted(set(seeds) - set(run.seeds))
+    if missing:
+        raise ValueError(f"{run.path}: no seed {', '.join(map(str, missing))} (it has {run.seeds})")
+    keep = [run.seeds.index(s) for s in seeds]
+    summary = dict(run.summary, per_seed=[run.summary["per_seed"][i] for i in keep])
+    rows = [r for r in run.rows if int(r["seed"]) in set(seeds)] if run.rows and "seed" in run.rows[0] else run.rows
+    return dataclasses.replace(run, config=dict(run.config, seeds=list(seeds)), summary=summary, rows=rows)
+
+
+def _learner_labels(runs: Sequence[figures.Run]) -> list[str]:
+    n_per_algo = {a: {r.n_critics for r in runs if r.algo == a} for a in {r.algo for r in runs}}
+    return [figures.DISPLAY.get(r.algo, r.algo.upper()) + (f" (N={r.n_critics})" if len(n_per_algo[r.algo]) > 1 else "")
+            for r in runs]
+
+
+def tuning_report(runs: Sequence[figures.Run], bootstrap: stats.Bootstrap = stats.Bootstrap(),
+                  default: float = DEFAULT_LEARNING_RATE) -> dict[str, Any]:
+    """Per learner and learning rate: the seeds' final returns and walking rates with their IQM and
+    interval; the best rate; and, where it is not `default`, P(best > default) on each score."""
+    if not runs:
+        raise ValueError("no runs to tabulate")
+    first = runs[0]
+    for r in runs[1:]:
+        for what, mine, theirs in (("env steps", r.summary["env_steps"], first.summary["env_steps"]),
+                                   ("seeds", r.seeds, first.seeds)):
+            if mine != theirs:
+                raise ValueError(f"unequal budgets: {r.path} has {what} {mine}, {first.path} {theirs} "
+                                 "(tune-table --seeds picks shared seeds)")
+    learners: dict[str, dict[str, Any]] = {}
+    for label, r in zip(_learner_labels(runs), runs):
+        lr = learning_rate(r)
+        entry = learners.setdefault(label, {"rates": {}})
+        key = rate_text(lr)
+        if key in entry["rates"]:
+            raise ValueError(f"two runs of {label} at learning rate {key}: {entry['rates'][key]['run']} and {r.path}")
+        scores = figures.seed_scores(r)
+        missing = [m.key for m in SCORES if m.key not in scores]
+        if missing:
+            raise ValueError(f"{r.path}: no {', '.join(missing)} (a run without walking-rate evaluations)")
+        entry["rates"][key] = {"lr": lr, "run": str(r.path),
+                               "per_seed": {m.key: scores[m.key].tolist() for m in SCORES},
+                               "iqm": {m.key: stats.iqm_interval(scores[m.key], bootstrap, f"{label} at {key}: {m.key}")
+                                       for m in SCORES}}
+    for label, entry in learners.items():
+        entry["rates"] = dict(sorted(entry["rates"].items(), key=lambda kv: kv[1]["lr"]))
+        best = max(entry["rates"], key=lambda k: tuple(entry["rates"][k]["iqm"][m.key].point for m in SCORES[::-1]))
+        entry["best"] = best
+        default_key = rate_text(default)
+        entry["verdicts"] = {}
+        if best != default_key and default_key in entry["rates"]:
+            b, d = entry["rates"][best]["per_seed"], entry["rates"][default_key]["per_seed"]
+            entry["verdicts"] = {m.key: stats.verdict(f"{label} at {best}", b[m.key], f"{label} at {default_key}",
+                                                      d[m.key], bootstrap) for m in SCORES}
+    return {"bootstrap": bootstrap.as_dict(), "default": rate_text(default), "seeds": first.seeds,
+            "env_steps": int(first.summary["env_steps"]), "learners": learners}
+
+
+def tuning_json(report: dict[str, Any]) -> dict[str, Any]:
+    learners = {
+        label: dict(e, rates={k: dict(v, iqm={m: est.as_dict() for m, est in v["iqm"].items()}) for k, v in e["rates"].items()},
+                    verdicts={m: {"p": v.estimate.as_dict(), "better": v.better, "text": v.text}
+                              for m, v in e["verdicts"].items()})
+        for label, e in report["learners"].items()}
+    return figures.json_safe(dict(report, learners=learners))
+
+
+def tuning_markdown(report: dict[str, Any]) -> str:
+    rates = sorted({k for e in report["learners"].values() for k in e["rates"]}, key=lambda k: next(e["rates"][k]["lr"] for e in report["learners"].values() if k in e["rates"]))
+    level = f"{100 * report['bootstrap']['confidence']:g} %"
+    lines = []
+    for m in SCORES:
+        lines += [f"{m.title}, IQM [{level} CI] over seeds {' '.join(map(str, report['seeds']))}, at "
+                  f"{report['env_steps']:,} env steps (**bold**: the learner's best rate):", "",
+                  "| learner | " + " | ".join(f"lr {k}" + (" (default)" if k == report["default"] else "") for k in rates) + " |",
+                  "| --- |" + " --- |" * len(rates)]
+        for label, e in report["learners"].items():
+            cells = []
+            for k in rates:
+                v = e["rates"].get(k)
+                text = "not run" if v is None else v["iqm"][m.key].text(m.fmt)
+                cells.append(f"**{text}**" if k == e["best"] else text)
+            lines.append(f"| {label} | " + " | ".join(cells) + " |")
+        lines.append("")
+    lines.append("Best rate against the default, per learner:")
+    lines.append("")
+    for label, e in report["learners"].items():
+        if e["best"] == report["default"]:
+            lines.append(f"- {label}: the default, {e['best']}, is its best rate.")
+        elif not e["verdicts"]:
+            lines.append(f"- {label}: best at {e['best']}; the default was not run.")
+        else:
+            lines.append(f"- {label}: best at {e['best']}. " + " ".join(
+                f"{m.title}: {e['verdicts'][m.key].text}." for m in SCORES))
+    b = report["bootstrap"]
+    lines += ["", f"Best rate: the highest IQM walking rate, ties broken by the IQM final evaluation return. IQM "
+                  f"(below 4 seeds, the mean) and {level} stratified bootstrap intervals over seeds (rliable; "
+                  f"{b['reps']:,} replications, bootstrap seed {b['seed']}). Learning rate: actor and critic Adam "
+                  "rates together for the off-policy learners; PPO's one rate."]
+    return "\n".join(lines) + "\n"
+
+
+def tuning_figure(report: dict[str, Any], path: Path) -> Path:
+    """Each score against the learning rate: a line through each learner's IQMs, its seeds as dots."""
+    plt = figures.pyplot()
+    fig, axes = plt.subplots(1, len(SCORES), figsize=(5.5 * len(SCORES), 4.0), dpi=100, squeeze=False)
+    for ax, m in zip(axes[0], SCORES):
+        for i, (label, e) in enumerate(report["learners"].items()):
+            colour = f"C{i}"
+            lrs = [v["lr"] for v in e["rates"].values()]
+            ax.plot(lrs, [v["iqm"][m.key].point for v in e["rates"].values()], "-o", color=colour, label=label)
+            for v in e["rates"].values():
+                seeds = np.asarray(v["per_seed"][m.key], float)
+                jitter = v["lr"] * np.exp(0.06 * (i - len(report["learners"]) / 2))  # learners side by side
+                ax.scatter(np.full(seeds.shape, jitter), seeds, s=10, color=colour, alpha=0.45)
+        ax.axvline(float(report["default"]), color="0.6", ls=":", lw=1)
+        ax.set(xscale="log", xlabel="learning rate", ylabel=m.title,
+               title=f"{m.title} at {report['env_steps'] / 1e6:.3g}M env steps")
+        ax.grid(alpha=0.3)
+    axes[0][0].legend(fontsize="small")
+    fig.suptitle(f"tuning budget: IQM over seeds {' '.join(map(str, report['seeds']))} (dots: seeds; dotted: default)")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def write_tuning(run_dirs: Sequence[str | Path], out: str | Path, bootstrap: stats.Bootstrap = stats.Bootstrap(),
+                 seeds: Sequence[int] | None = None) -> list[Path]:
+    """tuning.md, tuning.json and tuning.png of the finished runs `run_dirs` (with `seeds`: only
+    those seeds of each) into `out`."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    runs = [figures.load_run(d, with_final_eval=False) for d in run_dirs]
+    if seeds is not None:
+        runs = [restrict(r, seeds) for r in runs]
+    report = tuning_report(runs, bootstrap)
+    (out / "tuning.md").write_text(tuning_markdown(report))
+    (out / "tuning.json").write_text(json.dumps(tuning_json(report), indent=1) + "\n")
+    return [tuning_figure(report, out / "tuning.png"), out / "tuning.md", out / "tuning.json"]
