@@ -189,6 +189,9 @@ def parser() -> argparse.ArgumentParser:
                     help="output folder (default <common parent of the runs>/figures/tune)")
     tt.add_argument("--seeds", type=parse_integer, nargs="+", default=None,
                     help="only these seeds of every run (default all; every run must have the same)")
+    tt.add_argument("--at-steps", type=float, default=None, metavar="STEPS",
+                    help="score every run, finished or cut off, at its last evaluation by STEPS env steps "
+                         "(default: finished runs, at their final evaluation)")
     add_stats_flags(tt)
 
     cu = sub.add_parser("curves", help="evaluation curves of runs, finished or still training, or of metrics CSVs")
@@ -416,7 +419,9 @@ def write_tables(run_dirs: Sequence[Path], out: Path, args: argparse.Namespace) 
     """The tuning tables and figure (`retd3_jax.tuning`) of `run_dirs` into `out`, printed."""
     from retd3_jax import tuning
 
-    files = tuning.write_tuning(run_dirs, out, bootstrap_of(args), getattr(args, "seeds", None) if args.command == "tune-table" else None)
+    table_only = args.command == "tune-table"
+    files = tuning.write_tuning(run_dirs, out, bootstrap_of(args), args.seeds if table_only else None,
+                                args.at_steps if table_only else None)
     print(f"tuning tables ({len(run_dirs)} runs) in {out}:")
     for f in files:
         print(f"  {f}")
@@ -446,9 +451,13 @@ def main(argv: list[str] | None = None) -> int:
             draw_curves(args)
             return 0
         if args.command == "tune-table":
-            finished = finished_runs(args.runs)
-            out = args.out or default_figure_dir(finished, "tune")
-            write_tables(finished, out, args)
+            if args.at_steps is not None and args.at_steps <= 0:
+                raise ExperimentError(f"--at-steps: must be positive, got {args.at_steps:g}")
+            from retd3_jax import figures
+
+            runs = finished_runs(args.runs) if args.at_steps is None else figures.discover(args.runs)
+            out = args.out or default_figure_dir(runs, "tune")
+            write_tables(runs, out, args)
             return 0
         if args.command in ("plot", "stats"):
             from retd3_jax import figures

@@ -3,6 +3,7 @@ and the rate each one does best at.
 
     python -m retd3_jax.experiments tune --out exp/ --algos retd3 td3 sac ppo ddpg --learning-rates 1e-4 3e-4 1e-3
     python -m retd3_jax.experiments tune-table --runs exp/ runs/td3 ... --seeds 0 1 2 --out tables/
+    python -m retd3_jax.experiments tune-table --runs exp/ ... --at-steps 3.5e6    # every run at one budget
 
 A run's learning rate is the one Adam rate the sweep sets: PPO's (`actor_lr`, which trains its
 policy and value networks together), or the off-policy learners' actor and critic rates set to one
@@ -12,8 +13,10 @@ value (a run whose two rates differ is not on this axis and is refused). A learn
 Each learner's best rate: the highest IQM walking rate over the seeds, ties broken by the IQM final
 evaluation return. Where that is not the default rate, P(best > default) on both scores says whether
 the seeds can tell the two apart (`retd3_jax.stats.verdict`). The comparison is fair only at equal
-budgets, so runs with different env steps or seeds are refused (`--seeds` in `tune-table` picks
-the shared seeds out of runs trained with more).
+budgets, so runs with different seeds, or env steps more than 5 % apart (PPO's whole rollouts put
+its evaluations a little off the off-policy grid), are refused: `--seeds` in `tune-table` picks
+the shared seeds out of runs trained with more, and `--at-steps` scores every run, finished or cut
+off, at its last evaluation by that many env steps.
 """
 
 from __future__ import annotations
@@ -29,7 +32,10 @@ import numpy as np
 from retd3_jax import figures, stats
 
 DEFAULT_LEARNING_RATE = 3e-4  # config.py's default actor and critic rates, and PPO's
-SCORES = tuple(m for m in figures.SEED_METRICS if m.key in ("final_return", "walking_rate"))
+STEPS_TOLERANCE = 0.05  # env steps of equal budgets: PPO's whole rollouts and the evaluation grid differ by less
+# The two scores (the evaluation at the budget, which is the final one unless --at-steps cuts it short).
+SCORES = (figures.SeedMetric("final_return", "evaluation return", True, ".0f"),
+          figures.SeedMetric("walking_rate", "walking rate", True, ".2f"))
 
 
 def rate_text(lr: float) -> str:
@@ -65,6 +71,30 @@ def restrict(run: figures.Run, seeds: Sequence[int]) -> figures.Run:
     return dataclasses.replace(run, config=dict(run.config, seeds=list(seeds)), summary=summary, rows=rows)
 
 
+def scored_at(run_dir: str | Path, steps: float) -> figures.Run:
+    """The run in `run_dir`, finished or not, scored at its last evaluation at or before `steps` env
+    steps: that evaluation's return, walking rate and gait become the seeds' final scores, as if
+    training had ended there. ValueError naming the run if that evaluation is more than
+    STEPS_TOLERANCE short of `steps` (the run stopped too early for this budget)."""
+    run_dir = Path(run_dir)
+    config = json.loads((run_dir / "config.json").read_text())
+    rows = figures.read_metrics(run_dir / "metrics.csv")
+    evaluated = [r for r in rows if math.isfinite(r.get("eval_return", math.nan)) and r["env_steps"] <= steps]
+    at = max((r["env_steps"] for r in evaluated), default=0.0)
+    if at < (1 - STEPS_TOLERANCE) * steps:
+        raise ValueError(f"{run_dir}: its last evaluation by {steps:,.0f} env steps is at {at:,.0f}; it stopped too early "
+                         "for this budget")
+    per_seed = []
+    for seed in config["seeds"]:
+        row = next((r for r in evaluated if r["env_steps"] == at and int(r["seed"]) == int(seed)), None)
+        if row is None:
+            raise ValueError(f"{run_dir}: no evaluation of seed {seed} at {at:,.0f} env steps")
+        per_seed.append({k: row[k] for k in ("eval_return", figures.WALKING_RATE,
+                                             *(key for key, _ in figures.GAIT_KEYS.values())) if k in row})
+    summary = {"env_steps": int(at), "per_seed": per_seed}
+    return figures.Run(run_dir, config, summary, [r for r in rows if r["env_steps"] <= at], {})
+
+
 def _learner_labels(runs: Sequence[figures.Run]) -> list[str]:
     n_per_algo = {a: {r.n_critics for r in runs if r.algo == a} for a in {r.algo for r in runs}}
     return [figures.DISPLAY.get(r.algo, r.algo.upper()) + (f" (N={r.n_critics})" if len(n_per_algo[r.algo]) > 1 else "")
@@ -79,11 +109,14 @@ def tuning_report(runs: Sequence[figures.Run], bootstrap: stats.Bootstrap = stat
         raise ValueError("no runs to tabulate")
     first = runs[0]
     for r in runs[1:]:
-        for what, mine, theirs in (("env steps", r.summary["env_steps"], first.summary["env_steps"]),
-                                   ("seeds", r.seeds, first.seeds)):
-            if mine != theirs:
-                raise ValueError(f"unequal budgets: {r.path} has {what} {mine}, {first.path} {theirs} "
-                                 "(tune-table --seeds picks shared seeds)")
+        if r.seeds != first.seeds:
+            raise ValueError(f"unequal budgets: {r.path} has seeds {r.seeds}, {first.path} {first.seeds} "
+                             "(tune-table --seeds picks shared seeds)")
+    steps = [int(r.summary["env_steps"]) for r in runs]
+    if min(steps) < (1 - STEPS_TOLERANCE) * max(steps):
+        short = runs[steps.index(min(steps))]
+        raise ValueError(f"unequal budgets: {short.path} stopped at {min(steps):,} env steps, others ran to "
+                         f"{max(steps):,} (tune-table --at-steps scores every run at one budget)")
     learners: dict[str, dict[str, Any]] = {}
     for label, r in zip(_learner_labels(runs), runs):
         lr = learning_rate(r)
@@ -95,7 +128,7 @@ def tuning_report(runs: Sequence[figures.Run], bootstrap: stats.Bootstrap = stat
         missing = [m.key for m in SCORES if m.key not in scores]
         if missing:
             raise ValueError(f"{r.path}: no {', '.join(missing)} (a run without walking-rate evaluations)")
-        entry["rates"][key] = {"lr": lr, "run": str(r.path),
+        entry["rates"][key] = {"lr": lr, "run": str(r.path), "env_steps": int(r.summary["env_steps"]),
                                "per_seed": {m.key: scores[m.key].tolist() for m in SCORES},
                                "iqm": {m.key: stats.iqm_interval(scores[m.key], bootstrap, f"{label} at {key}: {m.key}")
                                        for m in SCORES}}
@@ -110,7 +143,7 @@ def tuning_report(runs: Sequence[figures.Run], bootstrap: stats.Bootstrap = stat
             entry["verdicts"] = {m.key: stats.verdict(f"{label} at {best}", b[m.key], f"{label} at {default_key}",
                                                       d[m.key], bootstrap) for m in SCORES}
     return {"bootstrap": bootstrap.as_dict(), "default": rate_text(default), "seeds": first.seeds,
-            "env_steps": int(first.summary["env_steps"]), "learners": learners}
+            "env_steps": sorted(set(steps)), "learners": learners}
 
 
 def tuning_json(report: dict[str, Any]) -> dict[str, Any]:
@@ -128,7 +161,7 @@ def tuning_markdown(report: dict[str, Any]) -> str:
     lines = []
     for m in SCORES:
         lines += [f"{m.title}, IQM [{level} CI] over seeds {' '.join(map(str, report['seeds']))}, at "
-                  f"{report['env_steps']:,} env steps (**bold**: the learner's best rate):", "",
+                  f"{_steps_text(report)} env steps (**bold**: the learner's best rate):", "",
                   "| learner | " + " | ".join(f"lr {k}" + (" (default)" if k == report["default"] else "") for k in rates) + " |",
                   "| --- |" + " --- |" * len(rates)]
         for label, e in report["learners"].items():
@@ -150,11 +183,17 @@ def tuning_markdown(report: dict[str, Any]) -> str:
             lines.append(f"- {label}: best at {e['best']}. " + " ".join(
                 f"{m.title}: {e['verdicts'][m.key].text}." for m in SCORES))
     b = report["bootstrap"]
-    lines += ["", f"Best rate: the highest IQM walking rate, ties broken by the IQM final evaluation return. IQM "
+    lines += ["", f"Best rate: the highest IQM walking rate, ties broken by the IQM evaluation return. IQM "
                   f"(below 4 seeds, the mean) and {level} stratified bootstrap intervals over seeds (rliable; "
-                  f"{b['reps']:,} replications, bootstrap seed {b['seed']}). Learning rate: actor and critic Adam "
-                  "rates together for the off-policy learners; PPO's one rate."]
+                  f"{b['reps']:,} replications, bootstrap seed {b['seed']}). Scores: each seed's evaluation at the "
+                  f"budget ({figures.WALKING_RATE}: the fraction of its episodes that meet the walking standard). "
+                  "Learning rate: actor and critic Adam rates together for the off-policy learners; PPO's one rate."]
     return "\n".join(lines) + "\n"
+
+
+def _steps_text(report: dict[str, Any]) -> str:
+    steps = report["env_steps"]
+    return f"{steps[0]:,}" if len(steps) == 1 else f"{steps[0]:,}-{steps[-1]:,}"
 
 
 def tuning_figure(report: dict[str, Any], path: Path) -> Path:
@@ -172,7 +211,7 @@ def tuning_figure(report: dict[str, Any], path: Path) -> Path:
                 ax.scatter(np.full(seeds.shape, jitter), seeds, s=10, color=colour, alpha=0.45)
         ax.axvline(float(report["default"]), color="0.6", ls=":", lw=1)
         ax.set(xscale="log", xlabel="learning rate", ylabel=m.title,
-               title=f"{m.title} at {report['env_steps'] / 1e6:.3g}M env steps")
+               title=f"{m.title} at {report['env_steps'][-1] / 1e6:.3g}M env steps")
         ax.grid(alpha=0.3)
     axes[0][0].legend(fontsize="small")
     fig.suptitle(f"tuning budget: IQM over seeds {' '.join(map(str, report['seeds']))} (dots: seeds; dotted: default)")
@@ -183,12 +222,15 @@ def tuning_figure(report: dict[str, Any], path: Path) -> Path:
 
 
 def write_tuning(run_dirs: Sequence[str | Path], out: str | Path, bootstrap: stats.Bootstrap = stats.Bootstrap(),
-                 seeds: Sequence[int] | None = None) -> list[Path]:
-    """tuning.md, tuning.json and tuning.png of the finished runs `run_dirs` (with `seeds`: only
-    those seeds of each) into `out`."""
+                 seeds: Sequence[int] | None = None, at_steps: float | None = None) -> list[Path]:
+    """tuning.md, tuning.json and tuning.png of the runs `run_dirs` (finished ones; with `at_steps`,
+    any, each scored at that budget by `scored_at`; with `seeds`, only those seeds of each) into `out`."""
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    runs = [figures.load_run(d, with_final_eval=False) for d in run_dirs]
+    if at_steps is None:
+        runs = [figures.load_run(d, with_final_eval=False) for d in run_dirs]
+    else:
+        runs = [scored_at(d, at_steps) for d in run_dirs]
     if seeds is not None:
         runs = [restrict(r, seeds) for r in runs]
     report = tuning_report(runs, bootstrap)

@@ -499,8 +499,51 @@ def test_tune_table_on_known_runs(tmp_path, capsys):
     assert "| learner | lr 1e-4 | lr 3e-4 (default) | lr 1e-3 |" in md
     assert "| PPO | not run | not run | **0.25 [0.25, 0.25]** |" in md
     assert "- PPO: best at 1e-3; the default was not run." in md
-    assert "- RE-TD3: best at 1e-3. final evaluation return: RE-TD3 at 1e-3 > RE-TD3 at 3e-4" in md
+    assert "- RE-TD3: best at 1e-3. evaluation return: RE-TD3 at 1e-3 > RE-TD3 at 3e-4" in md
     _nonblank(out / "tuning.png")
+
+
+def _cut_off(run_dir: Path, after: int) -> Path:
+    """`run_dir` as if killed after its evaluation at `after` env steps: no summary.json, no later rows."""
+    (run_dir / "summary.json").unlink()
+    rows = _csv(run_dir)
+    with (run_dir / "metrics.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(r for r in rows if int(r["env_steps"]) <= after)
+    return run_dir
+
+
+def test_tune_table_scores_cut_off_runs_at_one_budget(tmp_path, capsys):
+    # Both runs were evaluated at 1,000 and 2,000 env steps: at 2,000 TD3 walks at 1e-3 (rate 1.0)
+    # and not at 1e-4 (0.5). The 1e-3 run was killed after that evaluation; the other finished at 3,000.
+    exp = tmp_path / "exp"
+    fast = _write_tuned(exp / "td3_lr1e-3", "td3", 1e-3, [5.0, 6.0, 7.0], [0.0] * 3)
+    _write_run_rates_at(fast, 2000, [1.0, 1.0, 1.0], returns=[50.0, 60.0, 70.0])
+    _cut_off(fast, 2000)
+    slow = _write_tuned(exp / "td3_lr1e-4", "td3", 1e-4, [500.0] * 3, [1.0] * 3)
+    _write_run_rates_at(slow, 2000, [0.5, 0.5, 0.5], returns=[10.0, 20.0, 30.0])
+    # 2,050 is within 5 % of the 2,000 evaluation; without --at-steps the cut-off run is not finished.
+    rc = experiments.main(["tune-table", "--runs", str(exp), "--at-steps", "2050", "--out", str(tmp_path / "t"), *BOOTSTRAP])
+    assert rc == 0
+    report = json.loads((tmp_path / "t" / "tuning.json").read_text())
+    td3 = report["learners"]["TD3"]
+    assert report["env_steps"] == [2000] and td3["best"] == "1e-3"
+    assert td3["rates"]["1e-3"]["per_seed"] == {"final_return": [50.0, 60.0, 70.0], "walking_rate": [1.0, 1.0, 1.0]}
+    assert td3["rates"]["1e-4"]["iqm"]["final_return"]["point"] == pytest.approx(20.0)
+    assert experiments.main(["tune-table", "--runs", str(exp), "--out", str(tmp_path / "t2"), *BOOTSTRAP]) == 0
+    assert f"not finished, left out: {fast}" in capsys.readouterr().out
+
+
+def _write_run_rates_at(run_dir: Path, step: int, rates: list[float], returns: list[float]) -> None:
+    rows = _csv(run_dir)
+    for r in rows:
+        if int(r["env_steps"]) == step:
+            r["eval_walking_rate"], r["eval_return"] = rates[int(r["seed"])], returns[int(r["seed"])]
+    with (run_dir / "metrics.csv").open("w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+        w.writeheader()
+        w.writerows(rows)
 
 
 def test_tune_table_refuses_unequal_or_off_axis_runs(tmp_path, capsys):
@@ -508,7 +551,14 @@ def test_tune_table_refuses_unequal_or_off_axis_runs(tmp_path, capsys):
     b = _write_tuned(tmp_path / "b", "td3", 1e-3, [1.0, 2.0, 3.0, 4.0], [0.0] * 4)
     c = _write_tuned(tmp_path / "c", "td3", 1e-3, [1.0, 2.0, 3.0], [0.0] * 3, critic_lr=3e-4)
     d = _write_tuned(tmp_path / "d", "td3", 1e-4, [1.0, 2.0, 3.0], [0.0] * 3)
+    e = _cut_off(_write_tuned(tmp_path / "e", "sac", 1e-3, [1.0, 2.0, 3.0], [0.0] * 3), 2000)
+    f = _write_tuned(tmp_path / "f", "sac", 1e-3, [1.0, 2.0, 3.0], [0.0] * 3)
+    summary = json.loads((f / "summary.json").read_text())
+    (f / "summary.json").write_text(json.dumps(dict(summary, env_steps=2000)))
     for runs, extra, message in (
+            ([a, e], ["--at-steps", "3000"], f"{e}: its last evaluation by 3,000 env steps is at 2,000; it stopped too early"),
+            ([a, f], [], f"unequal budgets: {f} stopped at 2,000 env steps, others ran to 3,000"),
+            ([a], ["--at-steps", "0"], "--at-steps: must be positive"),
             ([a, b], [], "unequal budgets: " + str(b) + " has seeds [0, 1, 2, 3]"),
             ([a, b], ["--seeds", "0", "3"], f"{a}: no seed 3 (it has [0, 1, 2])"),
             ([a, c], [], f"{c}: actor rate 1e-3 and critic rate 3e-4 differ"),
