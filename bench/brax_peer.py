@@ -315,7 +315,8 @@ def run(args) -> dict:
                              **walk_row})
             updates_before[0] = updates
         walk_row.clear()
-        write_json(args.info_json, {"device": str(jax.devices()[0].device_kind), "peak_bytes_in_use": peak_bytes()})
+        write_json(args.info_json, {"device": str(jax.devices()[0].device_kind), "peak_bytes_in_use": peak_bytes(),
+                                    "num_envs": args.num_envs_used})
         # written at every report, so a run cut off by a timeout still leaves its rates
         write_json(args.json, summarize(args, settings, reports, timings, start, shimmed, finished=False))
         if args.profile_report and report == args.profile_report - 1:

@@ -4,6 +4,7 @@ one batched env step of two training loops from their profiles.
     python -m bench.plots throughput --out docs/figures/throughput.png JSON [JSON ...]
     python -m bench.plots launch --out docs/figures/launch.png LABEL=RUN/summary.json [...]
     python -m bench.plots profile --out docs/figures/profile.png "ours RE-TD3=ours.json" "Brax SAC=brax.json"
+    python -m bench.plots time-to-walk --out docs/figures/time_to_walk.png ttw.jsonl [...]
 
 throughput  One line with markers per series, log-scale env steps/s (y) against num_envs (x, log2
             ticks labelled 128, 1024, ...); when every point has the same num_envs, one labelled
@@ -30,6 +31,15 @@ profile     Per loop, ms per batched env step: the env step's kernels and the GP
             bench/brax_peer.py --profile-report's (its "training_epoch"). Idle time is charged to
             the phase of the kernel that ends it (`profile_chunk.idle_before`). Times are under the
             profiler, which slows both loops.
+time-to-walk
+            The scaling of bench/time_to_walk.py's results (its JSON lines, or the .summary.json
+            beside them) against num_envs, one line per learner and mode: time to walk, env steps
+            to walk (median over seeds, bars from the fastest to the slowest seed; a bar that runs
+            off the top means a seed never walked, a median that never walked is drawn as a cross at
+            the top), and peak GPU memory. Each point is labelled with the seeds that walked. Runs
+            at a num_envs not recorded (train.py's default, in results written before records
+            carried it) are drawn at `--default-envs`. A CSV of the
+            plotted numbers is written beside the PNG.
 """
 
 from __future__ import annotations
@@ -322,6 +332,94 @@ def profile(args) -> dict[str, dict[str, float]]:
     return bars
 
 
+# --- time to walk against num_envs -----------------------------------------------------------------
+
+PEERS = {"brax_ppo": "Brax PPO", "brax_sac": "Brax SAC"}
+TTW_PANELS = (("walk_s", "time to walk (s)"), ("env_steps_to_walk", "env steps to walk"),
+              ("peak_gpu_gb", "peak GPU memory (GiB)"))
+
+
+def ttw_rows(path: Path, default_envs: int) -> list[dict]:
+    """Summary rows of one time_to_walk output (JSON lines or its .summary.json), num_envs filled in."""
+    from bench import time_to_walk
+
+    if path.suffix == ".jsonl":
+        if not path.is_file():
+            raise SystemExit(f"{path}: no such file")
+        try:
+            rows = time_to_walk.summarize(time_to_walk.read_results(path))
+        except (json.JSONDecodeError, KeyError) as e:
+            raise SystemExit(f"{path}: not bench/time_to_walk.py's JSON lines ({e})")
+    else:
+        rows = load_json(path)
+        if not (isinstance(rows, list) and all(isinstance(r, dict) and "walk_s" in r and "learner" in r for r in rows)):
+            raise SystemExit(f"{path}: not a bench/time_to_walk.py summary (expected a list of rows with learner, walk_s)")
+    return [dict(r, num_envs=r.get("num_envs") or r.get("num_envs_run") or default_envs, source_file=str(path)) for r in rows]
+
+
+def time_to_walk_plot(args) -> list[dict]:
+    from matplotlib.ticker import FuncFormatter
+
+    rows = [r for path in args.results for r in ttw_rows(path, args.default_envs)]
+    if not rows:
+        raise SystemExit("no time-to-walk results in " + " ".join(map(str, args.results)))
+    plt = pyplot()
+    fig, axes = plt.subplots(1, len(TTW_PANELS), figsize=(5.2 * len(TTW_PANELS), 4.2))
+    # One line per learner, mode and card: time to walk depends on the card.
+    series = list(dict.fromkeys((r["learner"], r["mode"], r.get("device")) for r in rows))
+    several_devices = len({d for _, _, d in series}) > 1
+    for ax, (key, title) in zip(axes, TTW_PANELS):
+        spread = key != "peak_gpu_gb"
+        values = [v for r in rows for v in (r[key].values() if spread else (r[key],)) if v is not None]
+        top = 1.15 * max(values) if values else 1.0
+        for i, (learner, mode, device) in enumerate(series):
+            mine = sorted((r for r in rows if (r["learner"], r["mode"], r.get("device")) == (learner, mode, device)),
+                          key=lambda r: r["num_envs"])
+            xs = [r["num_envs"] for r in mine]
+            colour = f"C{i}"
+            label = (PEERS.get(learner) or DISPLAY.get(learner, learner) + ("" if mode == "cold" else f" ({mode})")
+                     + (f", {device}" if several_devices else ""))
+            if not spread:
+                ax.plot(xs, [math.nan if r[key] is None else r[key] for r in mine], "-o", color=colour, label=label)
+                continue
+            medians = [math.nan if r[key]["median"] is None else r[key]["median"] for r in mine]
+            ax.plot(xs, medians, "-o", color=colour, label=label)
+            for x, r, m in zip(xs, mine, medians):
+                low, high = r[key]["min"], r[key]["max"]
+                if low is not None:  # a slowest seed that never walked: the bar runs off the top
+                    ax.vlines(x, low, top if high is None else high, color=colour, alpha=0.5)
+                if not math.isfinite(m):
+                    m = 0.97 * top
+                    ax.plot(x, m, "x", color=colour, ms=9)
+                ax.annotate(f"{r['walked']}/{r['seeds']}", (x, m), textcoords="offset points", xytext=(5, 4),
+                            fontsize=7, color=colour)
+        ax.set_ylim(0, top)
+        ax.set_xscale("log", base=2)
+        ax.set_xticks(sorted({r["num_envs"] for r in rows}))
+        ax.xaxis.set_major_formatter(FuncFormatter(lambda v, _p: f"{int(v):,}"))
+        if key == "env_steps_to_walk":
+            ax.yaxis.set_major_formatter(FuncFormatter(si))
+        ax.set(xlabel="num_envs", title=title)
+        ax.grid(alpha=0.3)
+    axes[0].legend(fontsize="small")
+    devices = sorted({r["device"] for r in rows if r.get("device")})
+    fig.suptitle(f"time to walk against num_envs ({', '.join(devices) or 'device not recorded'}; median and "
+                 "range over seeds; labels: seeds that walked; x: a median seed that never walked)", fontsize="medium")
+    fig.tight_layout()
+    save(fig, args.out)
+    with args.out.with_suffix(".csv").open("w", newline="") as f:
+        w = csv.writer(f)
+        w.writerow(["learner", "mode", "num_envs", "seeds", "walked", "walk_s_median", "walk_s_min", "walk_s_max",
+                    "env_steps_to_walk_median", "env_steps_to_walk_min", "env_steps_to_walk_max", "peak_gpu_gb",
+                    "device", "source_file"])
+        for r in rows:
+            w.writerow([r["learner"], r["mode"], r["num_envs"], r["seeds"], r["walked"],
+                        *(r[k][q] for k in ("walk_s", "env_steps_to_walk") for q in ("median", "min", "max")),
+                        r["peak_gpu_gb"], r.get("device") or "", r["source_file"]])
+    print(f"{args.out} (numbers: {args.out.with_suffix('.csv')})")
+    return rows
+
+
 def main(argv: list[str] | None = None):
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     sub = p.add_subparsers(dest="figure", required=True)
@@ -336,7 +434,12 @@ def main(argv: list[str] | None = None):
     pr = sub.add_parser("profile", help="one batched env step of each loop, env step and the rest")
     pr.add_argument("profiles", nargs="+", metavar="LABEL=JSON")
     pr.set_defaults(draw=profile)
-    for s in (t, la, pr):
+    tw = sub.add_parser("time-to-walk", help="time to walk, env steps to walk and memory against num_envs")
+    tw.add_argument("results", type=Path, nargs="+", help="bench/time_to_walk.py JSON lines (.jsonl) or .summary.json")
+    tw.add_argument("--default-envs", type=int, default=512,
+                    help="the num_envs of runs at train.py's default (default 512)")
+    tw.set_defaults(draw=time_to_walk_plot)
+    for s in (t, la, pr, tw):
         s.add_argument("--out", type=Path, required=True, help="PNG to write")
     args = p.parse_args(argv)
     return args.draw(args)

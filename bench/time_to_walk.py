@@ -3,8 +3,13 @@
     python -m bench.time_to_walk --out ttw.jsonl --learners retd3 td3 sac ppo brax_ppo brax_sac \
         --seeds 0 1 2 3 4 --num-envs 4096 --total-steps 2e7 --eval-every 2.5e5 --warm
     python -m bench.time_to_walk --out ttw.jsonl --summary-only
+    python -m bench.time_to_walk --out scaling.jsonl --learners retd3 sac --num-envs 128 512 1024 4096 16384 \
+        --seeds 0 1 2 --seeds-per-process 3 --total-steps 2e7 --timeout 600    # the scaling table
+    python -m bench.plots time-to-walk scaling.jsonl --out scaling.png         # ... and its figure
 
-Each learner and seed group trains in a fresh process from a cold launch: `train.py` for ours
+Each learner, num_envs and seed group trains in a fresh process from a cold launch (several
+--num-envs: one run per size, batch size and updates per step scaled by train.py's preset; the
+peers keep their own num_envs): `train.py` for ours
 (`--algo retd3|td3|sac|ppo`, the default preset; `--num-envs` and `--train-args` reach it), and
 bench/brax_peer.py for the peers (`brax_ppo`, `brax_sac`: Brax's own trainers with MuJoCo
 Playground's settings, `--settings playground`; `--peer-args` reach it), judged by our evaluation
@@ -18,7 +23,7 @@ the walking standard (metrics.csv's `eval_walking_rate`). Stop rule: once every 
 walks, the process gets SIGTERM (train.py finishes its chunk and exits; brax_peer.py after its
 epoch); one that never walks stops at `--total-steps` or after `--timeout` s.
 
-Reported per learner, mode (cold / warm) and seed, one JSON line appended to `--out` as soon as its
+Reported per learner, num_envs, mode (cold / warm) and seed, one JSON line appended to `--out` as soon as its
 process ends (an interrupted benchmark loses the process running, no more; a rerun skips what
 `--out` holds for the same settings):
   walk_s              launch to the first passing evaluation: from just before the process starts
@@ -31,7 +36,9 @@ process ends (an interrupted benchmark loses the process running, no more; a rer
   env_steps_per_s     steady env steps/s of the process (steps_per_sec, median after the first report;
                       all its seeds together)
   peak_gpu_bytes      the process's peak device memory (None on the CPU)
-The summary (printed, and written beside --out as .summary.json) gives per learner and mode the
+  num_envs            the --num-envs asked for (None: the learner's default);
+  num_envs_run        the num_envs it ran at (train.py's config.json, the peer's report)
+The summary (printed, and written beside --out as .summary.json) gives per learner, num_envs and mode the
 median and range over seeds; a seed that did not walk counts as never (median over all seeds, the
 maximum None).
 """
@@ -83,6 +90,7 @@ def peer(algo: str) -> Callable:
         return settings, paths, [sys.executable, "-m", "bench.brax_peer", *settings, *paths]
 
     build.one_seed_per_process = True
+    build.own_num_envs = True  # Playground's settings set it (--peer-args may change it)
     return build
 
 
@@ -178,49 +186,72 @@ def read_results(path: Path) -> list[dict]:
     return [json.loads(line) for line in path.read_text().splitlines() if line.strip()]
 
 
+def envs_of(record: dict) -> int | None:
+    """The --num-envs a result ran at (None: train.py's default, or a peer's own settings); results
+    written before records carried it are read from their settings."""
+    if "num_envs" in record:
+        return record["num_envs"]
+    settings = record.get("settings", [])
+    return int(settings[settings.index("--num-envs") + 1]) if "--num-envs" in settings else None
+
+
+def env_counts(args, learner: str) -> list[int | None]:
+    """The num_envs values a learner runs at: each of --num-envs for ours, the peers' own once."""
+    if getattr(LEARNERS[learner], "own_num_envs", False) or not args.num_envs:
+        return [None]
+    return list(args.num_envs)
+
+
 def groups(args, learner: str) -> list[list[int]]:
     size = 1 if getattr(LEARNERS[learner], "one_seed_per_process", False) else args.seeds_per_process
     return [args.seeds[i:i + size] for i in range(0, len(args.seeds), size)]
 
 
-def run_group(args, learner: str, seeds: list[int], done: dict) -> None:
-    """The cold run (and with --warm the warm one) of one learner and seed group, unless --out has them."""
-    folder = args.work / f"{learner}_seeds{'-'.join(map(str, seeds))}"
+def run_group(args, learner: str, seeds: list[int], done: dict, num_envs: int | None = None) -> None:
+    """The cold run (and with --warm the warm one) of one learner and seed group at `num_envs`
+    (None: the learner's default), unless --out has them."""
+    args = argparse.Namespace(**dict(vars(args), num_envs=num_envs))  # what the learner's build reads
+    envs_part = "" if num_envs is None else f"_n{num_envs}"
+    folder = args.work / f"{learner}{envs_part}_seeds{'-'.join(map(str, seeds))}"
     cache = folder / "compile_cache"
     for mode in ("cold", "warm") if args.warm else ("cold",):
         run_dir, info_json = folder / mode, folder / f"{mode}_info.json"
         build = LEARNERS[learner]
         settings, _, cmd = build(args, seeds, run_dir, cache, info_json)
-        held = [done.get((learner, mode, s)) for s in seeds]
+        held = [done.get((learner, num_envs, mode, s)) for s in seeds]
         for record in filter(None, held):
             if record["settings"] != settings:
                 raise SystemExit(f"--out {args.out} holds {learner} {mode} seed {record['seed']} run with other settings "
                                  f"({shlex.join(record['settings'])}); give another --out")
+        where = f"{learner}{'' if num_envs is None else f' at {num_envs} envs'} {mode} seeds {seeds}"
         if all(held):
-            print(f"{learner} {mode} seeds {seeds}: in {args.out} already", flush=True)
+            print(f"{where}: in {args.out} already", flush=True)
             continue
         if mode == "cold":
             shutil.rmtree(folder, ignore_errors=True)  # an empty compile cache, no earlier run
             cache.mkdir(parents=True)
         elif not (cache.is_dir() and any(cache.iterdir())):
-            print(f"{learner} warm seeds {seeds}: no compile cache of a cold run in {cache}; skipped", flush=True)
+            print(f"{where}: no compile cache of a cold run in {cache}; skipped", flush=True)
             continue
         else:
             shutil.rmtree(run_dir, ignore_errors=True)
             info_json.unlink(missing_ok=True)
         run_dir.mkdir(parents=True, exist_ok=True)
-        print(f"{learner} {mode} seeds {seeds}: {shlex.join(cmd)}", flush=True)
+        print(f"{where}: {shlex.join(cmd)}", flush=True)
         run = watch(cmd, run_dir / "metrics.csv", seeds, folder / f"{mode}.log", args.walk_rate, args.timeout,
                     poll=args.poll)
         if run["stopped"] is None and run["exit_code"] != 0:
             tail = (folder / f"{mode}.log").read_text()[-3000:]
-            print(f"{learner} {mode} seeds {seeds}: exit {run['exit_code']}, nothing recorded\n{tail}", file=sys.stderr)
+            print(f"{where}: exit {run['exit_code']}, nothing recorded\n{tail}", file=sys.stderr)
             continue
         info = json.loads(info_json.read_text()) if info_json.is_file() else {}
+        config = run_dir / "config.json"  # ours: train.py's resolved config; the peers put theirs in info
+        envs_run = json.loads(config.read_text()).get("num_envs") if config.is_file() else info.get("num_envs")
         with args.out.open("a") as f:
             for record in records(learner, mode, seeds, settings, run, info):
+                record["num_envs"], record["num_envs_run"] = num_envs, envs_run
                 f.write(json.dumps(record) + "\n")
-                done[learner, mode, record["seed"]] = record
+                done[learner, num_envs, mode, record["seed"]] = record
                 shown = f"walked in {record['walk_s']:.1f} s at {record['env_steps_to_walk']:,} env steps" \
                     if record["walked"] else f"did not walk in {record['env_steps_run']:,} env steps"
                 print(f"  seed {record['seed']}: {shown}", flush=True)
@@ -237,12 +268,16 @@ def spread(values: list[float | None]) -> dict:
 
 
 def summarize(results: list[dict]) -> list[dict]:
-    """Per learner and mode (in the order first met): seeds, how many walked, and the spreads."""
+    """Per learner, num_envs and mode (in the order first met): seeds, how many walked, and the spreads."""
     rows = []
-    for learner, mode in dict.fromkeys((r["learner"], r["mode"]) for r in results):
-        mine = [r for r in results if (r["learner"], r["mode"]) == (learner, mode)]
+    key = lambda r: (r["learner"], envs_of(r), r["mode"])  # noqa: E731
+    for learner, num_envs, mode in dict.fromkeys(map(key, results)):
+        mine = [r for r in results if key(r) == (learner, num_envs, mode)]
         peaks = [r["peak_gpu_bytes"] for r in mine if r["peak_gpu_bytes"] is not None]
-        rows.append({"learner": learner, "mode": mode, "seeds": len(mine), "walked": sum(r["walked"] for r in mine),
+        run_at = sorted({r["num_envs_run"] for r in mine if r.get("num_envs_run") is not None})
+        rows.append({"learner": learner, "num_envs": num_envs, "num_envs_run": run_at[0] if len(run_at) == 1 else None,
+                     "mode": mode, "seeds": len(mine),
+                     "walked": sum(r["walked"] for r in mine),
                      **{k: spread([r[k] for r in mine]) for k in ("walk_s", "env_steps_to_walk", "updates_to_walk")},
                      "env_steps_per_s": spread([r["env_steps_per_s"] for r in mine if r["env_steps_per_s"] is not None]),
                      "peak_gpu_gb": max(peaks) / 2**30 if peaks else None,
@@ -258,12 +293,13 @@ def _fmt(s: dict, scale: float = 1.0, digits: int = 1) -> str:
 
 
 def print_summary(rows: list[dict]) -> None:
-    print("\n| learner | mode | walked | time to walk s | env steps to walk (M) | updates to walk (k) | env steps/s (k) "
+    print("\n| learner | num_envs | mode | walked | time to walk s | env steps to walk (M) | updates to walk (k) | env steps/s (k) "
           "| peak GPU GB |")
-    print("|---|---|---:|---:|---:|---:|---:|---:|")
+    print("|---|---:|---|---:|---:|---:|---:|---:|---:|")
     for r in rows:
         peak = "n/a" if r["peak_gpu_gb"] is None else f"{r['peak_gpu_gb']:.2f}"
-        print(f"| {r['learner']} | {r['mode']} | {r['walked']}/{r['seeds']} | {_fmt(r['walk_s'])} "
+        envs = next((f"{n:,}" for n in (r["num_envs"], r.get("num_envs_run")) if n is not None), "default")
+        print(f"| {r['learner']} | {envs} | {r['mode']} | {r['walked']}/{r['seeds']} | {_fmt(r['walk_s'])} "
               f"| {_fmt(r['env_steps_to_walk'], 1e6, 2)} | {_fmt(r['updates_to_walk'], 1e3)} "
               f"| {_fmt(r['env_steps_per_s'], 1e3)} | {peak} |")
     print("median (min-max) over seeds; 'never': a seed that did not walk")
@@ -276,7 +312,9 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--seeds", type=int, nargs="+", default=[0, 1, 2, 3, 4])
     p.add_argument("--seeds-per-process", type=int, default=1,
                    help="our learners' seeds trained side by side in one process (the peers train one)")
-    p.add_argument("--num-envs", type=int, default=None, help="our learners' --num-envs (default: train.py's)")
+    p.add_argument("--num-envs", type=int, nargs="+", default=None,
+                   help="our learners' --num-envs, each a run of its own: several make the scaling table "
+                        "(python -m bench.plots time-to-walk draws it; default: train.py's; the peers keep their own)")
     p.add_argument("--total-steps", type=float, default=2e7, help="env steps per seed at most")
     p.add_argument("--eval-every", type=float, default=2.5e5, help="env steps between evaluations")
     p.add_argument("--eval-episodes", type=int, default=16, help="evaluation episodes per seed")
@@ -297,14 +335,17 @@ def main(argv: list[str] | None = None) -> list[dict]:
         p.error(f"--walk-rate must be in (0, 1], got {args.walk_rate}")
     if len(set(args.seeds)) != len(args.seeds):
         p.error(f"--seeds must be distinct, got {args.seeds}")
+    if args.num_envs and (min(args.num_envs) <= 0 or len(set(args.num_envs)) != len(args.num_envs)):
+        p.error(f"--num-envs must be distinct positive integers, got {args.num_envs}")
     args.work = args.work or args.out.with_name(args.out.stem + "_runs")
     results = read_results(args.out)
     if not args.summary_only:
         args.out.parent.mkdir(parents=True, exist_ok=True)
-        done = {(r["learner"], r["mode"], r["seed"]): r for r in results}
+        done = {(r["learner"], envs_of(r), r["mode"], r["seed"]): r for r in results}
         for learner in args.learners:
-            for seeds in groups(args, learner):
-                run_group(args, learner, seeds, done)
+            for num_envs in env_counts(args, learner):
+                for seeds in groups(args, learner):
+                    run_group(args, learner, seeds, done, num_envs)
         results = read_results(args.out)
     summary = summarize(results)
     write_json(args.out.with_suffix(".summary.json"), summary)

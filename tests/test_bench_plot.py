@@ -158,3 +158,40 @@ def test_profile_splits_each_loop_into_env_and_the_rest_kernels_and_idle(tmp_pat
     for bad in (["no-label.json"], [f"x={tmp_path / 'missing.json'}"], [f"x={no_idle}"]):
         with pytest.raises(SystemExit):
             plots.main(["profile", *bad, "--out", str(out)])
+
+
+def _ttw_record(learner, num_envs, seed, walk_s, steps, peak_gib=1.0, mode="cold"):
+    """One line of bench/time_to_walk.py's output (the fields its summary reads)."""
+    walked = walk_s is not None
+    return {"learner": learner, "mode": mode, "seed": seed, "num_envs": num_envs, "num_envs_run": num_envs,
+            "walked": walked, "walk_s": walk_s, "env_steps_to_walk": steps if walked else None,
+            "updates_to_walk": None, "env_steps_per_s": 1000.0, "peak_gpu_bytes": peak_gib * 2**30,
+            "device": "NVIDIA H100 80GB HBM3"}
+
+
+def test_time_to_walk_draws_each_learner_against_num_envs_with_its_numbers(tmp_path, capsys):
+    lines = [_ttw_record("retd3", 512, s, t, n) for s, t, n in ((0, 100.0, 2e6), (1, 120.0, 3e6), (2, None, None))]
+    lines += [_ttw_record("retd3", 4096, s, t, n, 4.0) for s, t, n in ((0, 60.0, 8e6), (1, 80.0, 9e6), (2, 70.0, 1e7))]
+    lines += [_ttw_record("brax_sac", 128, 0, None, None, 0.5)]
+    results = tmp_path / "ttw.jsonl"
+    results.write_text("\n".join(json.dumps(r) for r in lines) + "\n")
+    out = tmp_path / "ttw.png"
+    rows = plots.main(["time-to-walk", str(results), "--out", str(out)])
+    assert out.read_bytes()[:8] == PNG
+    with out.with_suffix(".csv").open() as f:
+        table = {(r["learner"], int(r["num_envs"])): r for r in csv.DictReader(f)}
+    assert set(table) == {("retd3", 512), ("retd3", 4096), ("brax_sac", 128)}
+    small, big = table["retd3", 512], table["retd3", 4096]
+    # 100, 120, never: the median is 120, the slowest seed never walked (no maximum)
+    assert (small["walked"], float(small["walk_s_median"]), small["walk_s_max"]) == ("2", 120.0, "")
+    assert float(big["walk_s_median"]) == 70.0 and float(big["env_steps_to_walk_max"]) == 1e7
+    assert float(big["peak_gpu_gb"]) == 4.0 and table["brax_sac", 128]["walk_s_median"] == ""
+    assert len(rows) == 3 and str(out.with_suffix(".csv")) in capsys.readouterr().out
+
+
+def test_time_to_walk_refuses_what_is_not_its_output(tmp_path):
+    with pytest.raises(SystemExit, match="no such file"):
+        plots.main(["time-to-walk", str(tmp_path / "missing.jsonl"), "--out", str(tmp_path / "x.png")])
+    other = _write(tmp_path / "", "env.summary.json", _env_throughput())
+    with pytest.raises(SystemExit, match="not a bench/time_to_walk.py summary"):
+        plots.main(["time-to-walk", str(other), "--out", str(tmp_path / "x.png")])

@@ -65,7 +65,9 @@ def toy(tmp_path, monkeypatch):
     pass_at = {0: 300, 1: 500, 3: 200}  # seed 2 never walks
 
     def build(args, seeds, run_dir, cache, info):
-        settings = ["--pass-at", *(str(pass_at.get(s, -1)) for s in seeds), "--total", str(args.total_steps),
+        scale = (args.num_envs or 4) // 4  # with --num-envs 8 every seed walks twice as late
+        settings = ["--pass-at", *(str(pass_at.get(s, -1) * scale if s in pass_at else -1) for s in seeds),
+                    "--total", str(args.total_steps),
                     "--every", str(args.eval_every)]
         paths = ["--seeds", *map(str, seeds), "--metrics", str(run_dir / "metrics.csv"), "--cache", str(cache),
                  "--info", str(info), "--log", str(log)]
@@ -123,7 +125,7 @@ def test_summary_takes_median_and_range_over_seeds_and_counts_a_seed_that_never_
     assert row["peak_gpu_gb"] == 1.0
     assert json.loads(out.with_suffix(".summary.json").read_text()) == summary
     table = capsys.readouterr().out
-    assert "| toy | cold | 2/3 | " in table and "never" in table
+    assert "| toy | default | cold | 2/3 | " in table and "never" in table
     assert time_to_walk.spread([]) == {"median": None, "min": None, "max": None}
     assert time_to_walk.spread([None, None, 4.0]) == {"median": None, "min": 4.0, "max": None}
 
@@ -154,11 +156,30 @@ def test_warm_runs_on_the_cache_its_cold_run_filled(tmp_path, toy):
     assert results["warm", 3]["env_steps_to_walk"] == 200
 
 
-def test_bad_flags_are_refused_by_name(tmp_path):
+def test_a_num_envs_sweep_runs_each_size_apart_and_keeps_them_apart(tmp_path, toy, capsys):
+    out = tmp_path / "ttw.jsonl"
+    common = ["--out", str(out), "--learners", "toy", "--seeds", "0", "--total-steps", "3000", "--eval-every", "100"]
+    summary = time_to_walk.main(common + ["--num-envs", "4", "8"])
+    assert len([x for x in _launches(toy) if "seeds" in x]) == 2  # one cold process per size
+    assert sorted(p.name for p in (tmp_path / "ttw_runs").iterdir()) == ["toy_n4_seeds0", "toy_n8_seeds0"]
+    by_envs = {r["num_envs"]: r for r in time_to_walk.read_results(out)}
+    assert by_envs[4]["env_steps_to_walk"] == 300 and by_envs[8]["env_steps_to_walk"] == 600
+    assert [(r["num_envs"], r["env_steps_to_walk"]["median"]) for r in summary] == [(4, 300), (8, 600)]
+    assert "| toy | 8 | cold | 1/1 |" in capsys.readouterr().out
+    time_to_walk.main(common + ["--num-envs", "8", "16"])  # 8 is in --out already: only 16 runs
+    assert len([x for x in _launches(toy) if "seeds" in x]) == 3
+    # A result written before records carried num_envs is read from its settings.
+    assert time_to_walk.envs_of({"settings": ["--algo", "td3", "--num-envs", "512"]}) == 512
+    assert time_to_walk.envs_of({"settings": ["--algo", "td3"]}) is None
+
+
+def test_bad_flags_are_refused_by_name(tmp_path, capsys):
     for bad, flag in ((["--eval-every", "0"], "--eval-every"), (["--walk-rate", "1.5"], "--walk-rate"),
-                      (["--seeds", "1", "1"], "--seeds")):
+                      (["--seeds", "1", "1"], "--seeds"), (["--num-envs", "512", "512"], "--num-envs"),
+                      (["--num-envs", "0"], "--num-envs")):
         with pytest.raises(SystemExit):
             time_to_walk.main(["--out", str(tmp_path / "x.jsonl"), *bad])
+        assert flag in capsys.readouterr().err
 
 
 def test_the_learners_commands_are_valid_for_train_py_and_brax_peer(tmp_path):
@@ -200,4 +221,5 @@ def test_a_real_train_py_run_at_toy_size(tmp_path):
     assert len(r["evaluations"]) == 2 and r["evaluations"][-1][0] == r["env_steps_run"]
     assert r["env_steps_per_s"] > 0 and math.isfinite(r["env_steps_per_s"])
     assert r["device"] == "cpu" and r["peak_gpu_bytes"] is None
+    assert r["num_envs"] == 8 and r["num_envs_run"] == 8  # as asked, and as train.py's config.json says
     assert (row["seeds"], row["walked"]) == (1, 0)
