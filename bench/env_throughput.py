@@ -57,7 +57,7 @@ import numpy as np
 from mujoco import mjx
 
 from bench.common import memory_stats, peak_bytes
-from retd3_jax import envs, robot
+from retd3_jax import config, envs, robot
 from retd3_jax.envs import laikago as laikago_module
 from retd3_jax.envs.bounded_solver import fixed_trip_step
 
@@ -304,7 +304,8 @@ def parse_args(argv):
     p.add_argument("--fast-compile", action="store_true",
                    help="XLA backend optimization level 0 (toy runs on the CPU: quicker compile, slower code)")
     p.add_argument("--env-config", default=None, metavar="JSON",
-                   help="LaikagoWalk config overrides as a JSON object, e.g. a terrain (docs/terrain.md)")
+                   help="LaikagoWalk config overrides as a JSON object, e.g. a terrain (docs/terrain.md), "
+                        "or a named set of them: robust")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--json", type=Path, default=None)
     args = p.parse_args(argv)
@@ -315,17 +316,15 @@ def parse_args(argv):
 
 
 def parse_env_config(p: argparse.ArgumentParser, text: str | None) -> dict[str, Any]:
-    """--env-config as LaikagoWalk overrides, checked by the config's own validation."""
+    """--env-config as LaikagoWalk overrides (JSON, or a name of `envs.NAMED_CONFIGS`), checked by
+    the config's own validation."""
     if text is None:
         return {}
     try:
-        overrides = json.loads(text)
-    except json.JSONDecodeError as e:
-        p.error(f"--env-config: not JSON ({e})")
-    if not isinstance(overrides, dict):
-        p.error(f"--env-config: want a JSON object of LaikagoWalk config keys, got {text!r}")
-    try:
+        overrides = config.parse_env_config(text)
         envs.resolved_config(**overrides)
+    except argparse.ArgumentTypeError as e:
+        p.error(f"--env-config: {e}")
     except (KeyError, ValueError, TypeError) as e:
         p.error(f"--env-config: {e.args[0] if e.args else e}")
     return overrides

@@ -147,7 +147,8 @@ class RunConfig:
                                                 "off-policy algorithms of --preset paper, as in Table 3)",
                                           action=argparse.BooleanOptionalAction)
     env: dict = _field("json", {}, 'LaikagoWalk config overrides, e.g. \'{"episode_length": 300, "reward": '
-                                   '{"velocity_scale": 250}}\'', flag="--env-config")
+                                   '{"velocity_scale": 250}}\', or a named set of them: robust (rough ground, '
+                                   'randomised model, pushes; docs/terrain.md)', flag="--env-config")
     start_states: str = choice(envs.DEFAULT_START_STATES,
                                "fixed (default): each env restarts every training episode from its own first random "
                                "start state (Brax's AutoResetWrapper); fresh: a new random start state for every "
@@ -428,6 +429,18 @@ def _parse_number(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
 
 
+def parse_env_config(text: str) -> dict:
+    """--env-config: a JSON object of LaikagoWalk overrides, or the name of one of
+    `envs.NAMED_CONFIGS` (its overrides)."""
+    from retd3_jax.envs.laikago import NAMED_CONFIGS
+
+    if text.strip() in NAMED_CONFIGS:
+        return json.loads(json.dumps(NAMED_CONFIGS[text.strip()]))  # a copy the run may change
+    if not text.lstrip().startswith("{"):
+        raise argparse.ArgumentTypeError(f"expected a JSON object or one of {sorted(NAMED_CONFIGS)}, got {text!r}")
+    return parse_json_object(text)
+
+
 def parse_json_object(text: str) -> dict:
     try:
         value = json.loads(text)
@@ -451,7 +464,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         elif kind == "str":
             kw["choices"] = list(meta["choices"])
         elif kind == "json":
-            kw.update(type=parse_json_object, metavar="JSON")
+            kw.update(type=parse_env_config if name == "env" else parse_json_object, metavar="JSON")
         else:
             kw["type"] = _parse_number if kind == "float" else parse_integer
             if kind == "ints":

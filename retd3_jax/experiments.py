@@ -33,7 +33,7 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
-from retd3_jax.config import flag as _flag, parse_integer, parse_json_object
+from retd3_jax.config import flag as _flag, parse_env_config, parse_integer, parse_json_object
 
 DEFAULT_ALGOS = ("retd3", "td3", "sac", "ppo", "ddpg")
 DEFAULT_N_VALUES = (2, 3, 4, 5, 6, 8, 10)
@@ -85,7 +85,8 @@ def add_training_flags(p: argparse.ArgumentParser) -> None:
         elif isinstance(default, bool):
             kw.update(action=argparse.BooleanOptionalAction)
         elif isinstance(default, dict):
-            kw.update(type=parse_json_object, metavar="JSON", help="LaikagoWalk config overrides, e.g. '{\"episode_length\": 300}'")
+            kw.update(type=parse_env_config, metavar="JSON",
+                      help="LaikagoWalk config overrides, e.g. '{\"episode_length\": 300}', or a named set: robust")
         elif isinstance(default, list):
             kw.update(type=parse_integer if all(isinstance(v, int) for v in default) else _scalar, nargs="+")
         elif key == "preset":

@@ -9,6 +9,7 @@ every perturbation switched on.
 
 from __future__ import annotations
 
+import csv
 import json
 import math
 
@@ -564,3 +565,27 @@ def test_robustness_command_line(zero_policy, flat, tmp_path, capsys):
     assert f"--merge {out / 'robustness.csv'}: cannot read it" in err
     with pytest.raises(SystemExit):
         robustness.main(["--out", str(tmp_path / "nothing")])
+
+
+def test_retd3_trains_on_the_named_robust_config_and_exports_its_env(tmp_path):
+    # `--env-config robust` at toy size: the whole robust env (rough ground, 4 solver iterations,
+    # the randomised model, noise and pushes) trains RE-TD3 without a non-finite step, the run stores
+    # the resolved config, and the policy file carries the terrain the replay rebuilds.
+    import train
+    from retd3_jax import envs
+
+    run = tmp_path / "robust"
+    code = train.main(["--algo", "retd3", "--env-config", "robust", "--num-envs", "4", "--buffer-size", "2000",
+                       "--batch-size", "32", "--learning-starts", "64", "--hidden", "16", "16", "--total-steps", "192",
+                       "--steps-per-chunk", "16", "--eval-every", "192", "--eval-episodes", "1",
+                       "--checkpoint-every", "192", "--no-progress", "--logdir", str(tmp_path), "--run-name", run.name])
+    assert code == 0
+    saved = json.loads((run / "config.json").read_text())["env"]
+    assert saved == envs.resolved_config(**envs.NAMED_CONFIGS["robust"])
+    assert saved["solver"]["iterations"] == 4 and saved["terrain"]["kind"] == "rough"
+    with (run / "metrics.csv").open() as f:
+        rows = list(csv.DictReader(f))
+    assert rows and all(float(r["step_nonfinite"]) == 0.0 for r in rows if r.get("step_nonfinite"))
+    assert all(math.isfinite(float(r["critic_loss"])) for r in rows if r.get("critic_loss"))
+    _, replayed = robustness.load_policy(run / "policy.npz")
+    assert replayed["terrain"] == saved["terrain"] and replayed["push"]["direction"] == "any"

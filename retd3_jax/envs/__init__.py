@@ -6,7 +6,7 @@ from typing import Any
 
 from brax.envs.base import Env
 
-from retd3_jax.envs.laikago import LaikagoWalk, default_config, resolved_config
+from retd3_jax.envs.laikago import NAMED_CONFIGS, LaikagoWalk, default_config, resolved_config
 from retd3_jax.envs.wrappers import DEFAULT_START_STATES, START_STATES, FinalObsWrapper, FreshResetWrapper, terminated, wrap_for_training
 
 _REGISTRY = {"LaikagoWalk": LaikagoWalk}
@@ -19,4 +19,4 @@ def make(name: str, **overrides: Any) -> Env:
     return _REGISTRY[name](**overrides)
 
 
-__all__ = ["LaikagoWalk", "default_config", "resolved_config", "make", "wrap_for_training", "FinalObsWrapper", "FreshResetWrapper", "START_STATES", "DEFAULT_START_STATES", "terminated"]
+__all__ = ["LaikagoWalk", "NAMED_CONFIGS", "default_config", "resolved_config", "make", "wrap_for_training", "FinalObsWrapper", "FreshResetWrapper", "START_STATES", "DEFAULT_START_STATES", "terminated"]

@@ -101,6 +101,23 @@ def _apply_overrides(config: config_dict.ConfigDict, overrides: dict[str, Any], 
                                 f"got {value!r}") from e
 
 
+# Named override sets, for `--env-config NAME`. robust: the config the robustness goals were met
+# with (docs/terrain.md, "Training on it"): 4 solver iterations, a residual range that can catch a
+# push, 6 cm bumps shifted per episode, the randomised model PyBullet can reproduce, observation
+# noise and pushes to 1.2 m/s in any direction.
+NAMED_CONFIGS: dict[str, dict[str, Any]] = {
+    "robust": {
+        "action_scale": 0.25,
+        "solver": {"iterations": 4, "ls_iterations": 10},
+        "terrain": {"kind": "rough", "shift": 1.0, "rough": {"relief": 0.06}},
+        "randomize": {"friction": [0.4, 1.0], "mass_scale": [0.9, 1.1], "kp_scale": [0.9, 1.1],
+                      "kd_scale": [0.8, 1.2], "action_delay": [0, 1]},
+        "obs_noise": {"joint_angles": 0.01, "joint_velocities": 0.1, "base_rpy": 0.02},
+        "push": {"magnitude": [0.0, 1.2], "interval": [1.0, 3.0], "direction": "any"},
+    },
+}
+
+
 def _built_config(start: config_dict.ConfigDict | None, *changes: dict[str, Any]) -> config_dict.ConfigDict:
     """`start` (default: `default_config()`) with each of `changes` applied in turn, validated."""
     config = (start or default_config()).copy_and_resolve_references()
