@@ -104,7 +104,8 @@ def _learner_labels(runs: Sequence[figures.Run]) -> list[str]:
 def tuning_report(runs: Sequence[figures.Run], bootstrap: stats.Bootstrap = stats.Bootstrap(),
                   default: float = DEFAULT_LEARNING_RATE) -> dict[str, Any]:
     """Per learner and learning rate: the seeds' final returns and walking rates with their IQM and
-    interval; the best rate; and, where it is not `default`, P(best > default) on each score."""
+    interval; the best rate; where it is not `default`, P(best > default) on each score; and each
+    learner at its best rate against the reference (RE-TD3 if there, else the first) at its best."""
     if not runs:
         raise ValueError("no runs to tabulate")
     first = runs[0]
@@ -142,17 +143,27 @@ def tuning_report(runs: Sequence[figures.Run], bootstrap: stats.Bootstrap = stat
             b, d = entry["rates"][best]["per_seed"], entry["rates"][default_key]["per_seed"]
             entry["verdicts"] = {m.key: stats.verdict(f"{label} at {best}", b[m.key], f"{label} at {default_key}",
                                                       d[m.key], bootstrap) for m in SCORES}
+    reference = next((label for label in learners if label.startswith("RE-TD3")), next(iter(learners)))
+    ref = learners[reference]
+    at_best = {label: {m.key: stats.verdict(f"{label} at {e['best']}", e["rates"][e["best"]]["per_seed"][m.key],
+                                            f"{reference} at {ref['best']}",
+                                            ref["rates"][ref["best"]]["per_seed"][m.key], bootstrap) for m in SCORES}
+               for label, e in learners.items() if label != reference}
     return {"bootstrap": bootstrap.as_dict(), "default": rate_text(default), "seeds": first.seeds,
-            "env_steps": sorted(set(steps)), "learners": learners}
+            "env_steps": sorted(set(steps)), "learners": learners, "reference": reference, "at_best": at_best}
+
+
+def _verdict_json(v: stats.Verdict) -> dict[str, Any]:
+    return {"p": v.estimate.as_dict(), "better": v.better, "text": v.text}
 
 
 def tuning_json(report: dict[str, Any]) -> dict[str, Any]:
     learners = {
         label: dict(e, rates={k: dict(v, iqm={m: est.as_dict() for m, est in v["iqm"].items()}) for k, v in e["rates"].items()},
-                    verdicts={m: {"p": v.estimate.as_dict(), "better": v.better, "text": v.text}
-                              for m, v in e["verdicts"].items()})
+                    verdicts={m: _verdict_json(v) for m, v in e["verdicts"].items()})
         for label, e in report["learners"].items()}
-    return figures.json_safe(dict(report, learners=learners))
+    at_best = {label: {m: _verdict_json(v) for m, v in per.items()} for label, per in report["at_best"].items()}
+    return figures.json_safe(dict(report, learners=learners, at_best=at_best))
 
 
 def tuning_markdown(report: dict[str, Any]) -> str:
@@ -182,6 +193,9 @@ def tuning_markdown(report: dict[str, Any]) -> str:
         else:
             lines.append(f"- {label}: best at {e['best']}. " + " ".join(
                 f"{m.title}: {e['verdicts'][m.key].text}." for m in SCORES))
+    if report["at_best"]:
+        lines += ["", f"Each learner at its best rate against {report['reference']} at its best:", ""]
+        lines += [f"- {m.title}: {per[m.key].text}." for per in report["at_best"].values() for m in SCORES]
     b = report["bootstrap"]
     lines += ["", f"Best rate: the highest IQM walking rate, ties broken by the IQM evaluation return. IQM "
                   f"(below 4 seeds, the mean) and {level} stratified bootstrap intervals over seeds (rliable; "

@@ -495,7 +495,11 @@ def test_tune_table_on_known_runs(tmp_path, capsys):
     assert re["verdicts"]["walking_rate"]["better"] is None  # the same rates, in another order
     assert re["verdicts"]["final_return"]["p"]["point"] == 1.0
     assert report["learners"]["PPO"]["best"] == "1e-3" and report["learners"]["PPO"]["verdicts"] == {}
+    assert report["reference"] == "RE-TD3"
+    assert report["at_best"]["PPO"]["final_return"]["better"] == "RE-TD3 at 1e-3"  # 130-150 against 10-30
     md = (out / "tuning.md").read_text()
+    assert "- walking rate: PPO at 1e-3 and RE-TD3 at 1e-3 not separated" not in md  # 0.25 x 3 against 1, 1, 0.5
+    assert "- walking rate: RE-TD3 at 1e-3 > PPO at 1e-3: P(RE-TD3 at 1e-3 > PPO at 1e-3) = 1.00" in md
     assert "| learner | lr 1e-4 | lr 3e-4 (default) | lr 1e-3 |" in md
     assert "| PPO | not run | not run | **0.25 [0.25, 0.25]** |" in md
     assert "- PPO: best at 1e-3; the default was not run." in md
