@@ -12,9 +12,10 @@
 ablations retd3_pair and retd3_mean, the algorithm's name otherwise), `ablate-n` one per N
 (`retd3_n<N>`), `tune` one per algorithm and learning rate (`<name>_lr<rate>`: the tuning budget,
 `retd3_jax.tuning`), each with all --seeds side by side in one jit (`retd3_jax.runner.run`); the
-same --out can hold compare and ablate-n, and they then share RE-TD3's N = 4 run. A run whose directory already has
-summary.json is skipped, one that was cut off is resumed from its last checkpoint (or restarted if
-it had none), so rerunning the same command continues an interrupted experiment. A directory
+same --out can hold compare and ablate-n, and they then share RE-TD3's N = 4 run. A run whose
+directory already has summary.json is skipped, one that was cut off is resumed from its last
+checkpoint (or restarted if it had none), so rerunning the same command continues an interrupted
+experiment. A directory
 trained with a different config is refused, not reused. Then the figures and tables
 (`retd3_jax.figures`) go to OUT/figures/<command>/.
 
