@@ -377,7 +377,7 @@ def time_to_walk_plot(args) -> list[dict]:
                           key=lambda r: r["num_envs"])
             xs = [r["num_envs"] for r in mine]
             colour = f"C{i}"
-            label = (PEERS.get(learner) or DISPLAY.get(learner, learner) + ("" if mode == "cold" else f" ({mode})")
+            label = ((PEERS.get(learner) or DISPLAY.get(learner, learner)) + ("" if mode == "cold" else f" ({mode})")
                      + (f", {device}" if several_devices else ""))
             if not spread:
                 ax.plot(xs, [math.nan if r[key] is None else r[key] for r in mine], "-o", color=colour, label=label)

@@ -167,7 +167,7 @@ def tuning_json(report: dict[str, Any]) -> dict[str, Any]:
 
 
 def tuning_markdown(report: dict[str, Any]) -> str:
-    rates = sorted({k for e in report["learners"].values() for k in e["rates"]}, key=lambda k: next(e["rates"][k]["lr"] for e in report["learners"].values() if k in e["rates"]))
+    rates = [k for _, k in sorted({(v["lr"], k) for e in report["learners"].values() for k, v in e["rates"].items()})]
     level = f"{100 * report['bootstrap']['confidence']:g} %"
     lines = []
     for m in SCORES:
