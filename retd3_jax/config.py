@@ -43,6 +43,20 @@ PPO_KEYS = ("unroll_length", "num_minibatches", "update_epochs", "gae_lambda", "
 # overlap the env step (no saved state depends on that).
 RESUMABLE_CHANGES = ("total_steps", "eval_every", "checkpoint_every", "progress", "snapshots", "overlap_learning",
                      "keep_checkpoints")
+_OFF_POLICY = tuple(sorted(ALGORITHMS))
+_SMOOTHED_TARGET = tuple(a for a in _OFF_POLICY if a not in ("ddpg", "sac"))  # TD3's target policy smoothing
+# Keys that only some algorithms read: one given for another algorithm is refused instead of being
+# ignored (PPO trains its one network at --actor-lr, so a --critic-lr would change nothing).
+READ_BY: dict[str, tuple[str, ...]] = {
+    **{k: _OFF_POLICY for k in ("critic_lr", "tau", "policy_delay", "batch_size", "updates_per_step",
+                                "learning_starts", "buffer_size", "save_buffer")},
+    "exploration_noise": tuple(a for a in _OFF_POLICY if a != "sac"),  # SAC explores by sampling its policy
+    "target_noise": _SMOOTHED_TARGET,
+    "target_noise_clip": _SMOOTHED_TARGET,
+    "alpha": ("sac",),
+    "auto_alpha": ("sac",),
+    **{f"ppo_{k}": ("ppo",) for k in PPO_KEYS},
+}
 
 _AGENT = AgentConfig()
 _PPO = PPOConfig()
@@ -228,6 +242,7 @@ def resolve_config(overrides: dict[str, Any]) -> dict[str, Any]:
         raise ValueError(f"{flag('preset')} must be one of {PRESETS}, got {preset!r}")
     cfg = defaults()
     cfg.update(PRESET_VALUES[preset])
+    unset = dict(cfg)
     cfg.update({k: v for k, v in overrides.items() if v is not None})
     algo = cfg["algo"]
     if overrides.get("n_critics") is None and algo in FIXED_CRITICS:
@@ -263,6 +278,9 @@ def resolve_config(overrides: dict[str, Any]) -> dict[str, Any]:
         raise ValueError(f"{flag('env')} must be a JSON object, got {cfg['env']!r}")
     cfg["env"] = envs.resolved_config(**cfg["env"])
     validate(cfg)
+    for key, readers in READ_BY.items():
+        if algo not in readers and overrides.get(key) is not None and overrides[key] != unset[key]:
+            raise ValueError(f"{flag(key)} is read only by {', '.join(readers)}; {flag('algo')} {algo} ignores it")
     return cfg
 
 

@@ -20,8 +20,8 @@ trained with a different config is refused, not reused. Then the figures and tab
 (`retd3_jax.figures`) go to OUT/figures/<command>/.
 
 Every training flag of train.py is passed through (--num-envs, --total-steps, --seeds,
---eval-every, --hidden, --env-config JSON, ...; `--help` lists them); --algo-config adds per-algorithm
-overrides. Unlike train.py, the default is three seeds and --snapshots on (the gait figures need
+--eval-every, --hidden, --env-config JSON, ...; `--help` lists them), each to the algorithms that read
+it (--batch-size to the off-policy ones, --ppo-* to PPO); --algo-config adds per-algorithm overrides. Unlike train.py, the default is three seeds and --snapshots on (the gait figures need
 them). docs/experiments.md describes every output.
 """
 
@@ -253,6 +253,14 @@ def common_overrides(args: argparse.Namespace) -> dict[str, Any]:
     return out
 
 
+def shared_for(base: dict[str, Any], algo: str) -> dict[str, Any]:
+    """The shared flags as `algo` reads them: one that only other learners read (--batch-size for
+    PPO, --ppo-* for the off-policy ones) applies to those; `--algo-config` is checked strictly."""
+    from retd3_jax import config
+
+    return {k: v for k, v in base.items() if algo in config.READ_BY.get(k, (algo,))}
+
+
 def plan(args: argparse.Namespace) -> list[tuple[str, dict[str, Any]]]:
     """[(run name, resolved config)], every config resolved (and so validated) before any training."""
     from retd3_jax import config
@@ -263,7 +271,7 @@ def plan(args: argparse.Namespace) -> list[tuple[str, dict[str, Any]]]:
     if args.command == "compare":
         requests = []
         for algo in args.algos:
-            o = dict(base, algo=algo)
+            o = dict(shared_for(base, algo), algo=algo)
             if algo in ENSEMBLE_ALGORITHMS and args.n_critics is not None:
                 o["n_critics"] = args.n_critics
             requests.append((algo, o, ""))
@@ -279,7 +287,7 @@ def plan(args: argparse.Namespace) -> list[tuple[str, dict[str, Any]]]:
         requests = []
         for algo in args.algos:
             for lr in args.learning_rates:
-                o = dict(base, algo=algo, actor_lr=lr)
+                o = dict(shared_for(base, algo), algo=algo, actor_lr=lr)
                 if algo != "ppo":  # PPO's one rate is actor_lr
                     o["critic_lr"] = lr
                 if algo in ENSEMBLE_ALGORITHMS and args.n_critics is not None:
@@ -291,6 +299,10 @@ def plan(args: argparse.Namespace) -> list[tuple[str, dict[str, Any]]]:
         unused = set(per_algo) - {"retd3"}
     if unused:
         raise ExperimentError(f"--algo-config names algorithms not in this experiment: {sorted(unused)}")
+    unread = [k for k in base if not any(k in o for _, o, _ in requests)]
+    if unread:
+        raise ExperimentError(f"{_flag(unread[0])} is read by none of this experiment's algorithms "
+                              f"(only by {', '.join(config.READ_BY[unread[0]])})")
     planned: list[tuple[str, dict[str, Any]]] = []
     for algo, o, suffix in requests:
         extra = per_algo.get(algo, {})

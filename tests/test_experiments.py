@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 from PIL import Image, ImageSequence
 
-from retd3_jax import envs, experiments, figures, render, runner
+from retd3_jax import config, envs, experiments, figures, render, runner
 
 # Toy size: 4 envs, 16x16 networks, 40-step episodes, 320 env steps, an evaluation every 80.
 TOY = [
@@ -434,6 +434,21 @@ def test_tune_plans_one_run_per_algorithm_and_rate():
     assert planned["ppo_lr1e-4"]["actor_lr"] == 1e-4
     assert not planned["retd3_n4_lr1e-4"]["snapshots"]  # no gait figures to draw
     assert planned["ppo_lr1e-4"]["num_envs"] == 4 and planned["ppo_lr1e-4"]["seeds"] == [0, 1]
+
+
+def test_a_shared_flag_goes_to_the_learners_that_read_it():
+    args = experiments.parser().parse_args(["compare", "--out", "x", "--algos", "td3", "ppo", *TOY,
+                                            "--ppo-clip-eps", "0.3", "--critic-lr", "1e-3"])
+    planned = dict(experiments.plan(args))
+    assert planned["td3"]["batch_size"] == 32 and planned["td3"]["critic_lr"] == 1e-3
+    assert planned["td3"]["ppo_clip_eps"] == config.defaults()["ppo_clip_eps"]
+    assert planned["ppo"]["ppo_clip_eps"] == 0.3
+    assert planned["ppo"]["critic_lr"] == config.PARALLEL_CRITIC_LR  # PPO's one rate is --actor-lr
+    # ... and one that none of them reads, or an --algo-config key its learner ignores, is refused
+    for argv, message in [(["--algos", "ppo", "--critic-lr", "1e-3"], "--critic-lr is read by none"),
+                          (["--algos", "td3", "--algo-config", '{"td3": {"alpha": 0.1}}'], "--alpha is read only by sac")]:
+        with pytest.raises(experiments.ExperimentError, match=message):
+            experiments.plan(experiments.parser().parse_args(["compare", "--out", "x", *argv]))
 
 
 @pytest.mark.parametrize("args, message", [

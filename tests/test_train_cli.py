@@ -55,11 +55,19 @@ SMALL = [
         (["--gamma", "1.5"], "--gamma"),
         (["--tau", "2"], "--tau"),
         (["--critic-lr", "0"], "--critic-lr"),
-        (["--alpha", "-1"], "--alpha"),
+        (["--algo", "sac", "--alpha", "-1"], "--alpha"),
         (["--start-states", "random"], "--start-states"),
         (["--algo", "ppo", "--overlap-learning"], "--overlap-learning"),
         (["--overlap-learning", "--updates-per-step", "3"], "--policy-delay"),
         (["--learning-starts", "-1"], "--learning-starts"),
+        # A key the chosen algorithm does not read is refused, not ignored.
+        (["--algo", "ppo", "--critic-lr", "1e-3"], "--critic-lr is read only by"),
+        (["--algo", "ppo", "--batch-size", "1024"], "--batch-size is read only by"),
+        (["--algo", "td3", "--ppo-clip-eps", "0.3"], "--ppo-clip-eps is read only by ppo"),
+        (["--algo", "td3", "--alpha", "0.1"], "--alpha is read only by sac"),
+        (["--algo", "sac", "--target-noise", "0.3"], "--target-noise is read only by"),
+        (["--algo", "ddpg", "--target-noise-clip", "0.3"], "--target-noise-clip is read only by"),
+        (["--algo", "sac", "--exploration-noise", "0.3"], "--exploration-noise is read only by"),
         (["--eval-episodes", "0"], "--eval-episodes"),
         (["--hidden", "32", "0"], "--hidden"),
         (["--seeds", "1", "1"], "--seeds"),
@@ -68,7 +76,7 @@ SMALL = [
         (["--actor-lr", "nan"], "--actor-lr"),
         (["--tau", "nan"], "--tau"),
         (["--exploration-noise", "inf"], "--exploration-noise"),
-        (["--ppo-gae-lambda", "nan"], "--ppo-gae-lambda"),
+        (["--algo", "ppo", "--ppo-gae-lambda", "nan"], "--ppo-gae-lambda"),
         (["--env-config", '{"action_scale": NaN}'], "'action_scale' must be finite"),
         (["--env-config", '{"reward": {"velocity_cap": Infinity}}'], "'reward.velocity_cap' must be finite"),
     ],
@@ -356,8 +364,10 @@ def test_every_baseline_trains_end_to_end_through_train_py(algo, columns, tmp_pa
         return compile_lowered(self, compiler_options, **kwargs)
 
     monkeypatch.setattr(jax.stages.Lowered, "compile", recording_compile)
-    rc = train.main(SMALL + fast + ["--algo", algo, "--total-steps", "512", "--eval-every", "256", "--checkpoint-every",
-                                    "512", "--ppo-unroll-length", "16", "--logdir", str(tmp_path), "--run-name", algo])
+    # PPO is given only the flags it reads (no replay, batch or learning start)
+    small = SMALL if algo != "ppo" else SMALL[8:] + ["--num-envs", "8", "--ppo-unroll-length", "16"]
+    rc = train.main(small + fast + ["--algo", algo, "--total-steps", "512", "--eval-every", "256",
+                                             "--checkpoint-every", "512", "--logdir", str(tmp_path), "--run-name", algo])
     assert rc == 0
     assert ("(--fast-compile)" in capsys.readouterr().out) == bool(fast)
     # init, the training chunk (always with concurrent CUDA graphs) and the evaluation; with
