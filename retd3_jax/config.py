@@ -49,7 +49,7 @@ _SMOOTHED_TARGET = tuple(a for a in _OFF_POLICY if a not in ("ddpg", "sac"))  # 
 # ignored (PPO trains its one network at --actor-lr, so a --critic-lr would change nothing).
 READ_BY: dict[str, tuple[str, ...]] = {
     **{k: _OFF_POLICY for k in ("critic_lr", "tau", "policy_delay", "batch_size", "updates_per_step",
-                                "learning_starts", "buffer_size", "save_buffer")},
+                                "learning_starts", "buffer_size", "save_buffer", "action_ramp", "action_ramp_start")},
     "exploration_noise": tuple(a for a in _OFF_POLICY if a != "sac"),  # SAC explores by sampling its policy
     "target_noise": _SMOOTHED_TARGET,
     "target_noise_clip": _SMOOTHED_TARGET,
@@ -174,6 +174,12 @@ class RunConfig:
                                            "--policy-delay; 1.07-1.09x the env steps/s on an H100 (docs/benchmarks.md, "
                                            "\"Concurrent CUDA graphs\"); a resume keeps the run's setting unless given "
                                            "either form", action=argparse.BooleanOptionalAction)
+    action_ramp: int = integer(0, "off-policy algorithms: env steps over which the policy's authority over the "
+                                  "residual range grows linearly from --action-ramp-start to all of it, a "
+                                  "curriculum for a large action_scale (default 0: all of it from the start; "
+                                  "docs/terrain.md)", low=0)
+    action_ramp_start: float = number(0.2, "off-policy algorithms: the fraction of the residual range the policy "
+                                           "commands at the start of --action-ramp (default 0.2)", low=0, high=1)
     progress: bool = switch(True, "no progress bar", action="store_false", flag="--no-progress")
     snapshots: bool = switch(False, "export every seed's policy at every evaluation to RUN_DIR/snapshots/")
     ppo_unroll_length: int = integer(_PPO.unroll_length, "env steps per env per rollout (default 32)", group="ppo")
@@ -422,7 +428,8 @@ def train_config(cfg: dict[str, Any]):
     )
     return TrainConfig(agent=agent, num_envs=cfg["num_envs"], learning_starts=cfg["learning_starts"],
                        updates_per_step=cfg["updates_per_step"], steps_per_chunk=cfg["steps_per_chunk"],
-                       overlap_learning=cfg["overlap_learning"])
+                       overlap_learning=cfg["overlap_learning"], action_ramp_steps=cfg["action_ramp"],
+                       action_ramp_start=cfg["action_ramp_start"])
 
 
 # ------------------------------------------------------------------------------------------------

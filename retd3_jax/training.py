@@ -65,6 +65,11 @@ class TrainConfig:
     # before the step's own transitions went in. Then nothing orders the two, and a chunk compiled
     # with CONCURRENT_GRAPHS runs them at once on a GPU.
     overlap_learning: bool = False
+    # A curriculum on the residual range: the env sees the policy's action times an authority that
+    # grows linearly from action_ramp_start to 1 over the first action_ramp_steps env steps (0: off).
+    # The replay stores the policy's own action; evaluations and the exported policy act at 1.
+    action_ramp_steps: int = 0
+    action_ramp_start: float = 0.2
 
 
 
@@ -176,6 +181,12 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
                                            config.updates_per_step, key, axis_name)
         return agent, dict(sums, updates=jnp.float32(config.updates_per_step))
 
+    def action_authority(env_steps: jax.Array) -> jax.Array:
+        if not config.action_ramp_steps:
+            return jnp.ones(())
+        progress = jnp.minimum(env_steps / config.action_ramp_steps, 1.0)
+        return config.action_ramp_start + (1.0 - config.action_ramp_start) * progress
+
     def iteration(carry: tuple[TrainState, dict[str, jax.Array]], _):
         ts, learn_totals = carry
         rng, noise_key, uniform_key, learn_key = jax.random.split(ts.rng, 4)
@@ -195,7 +206,7 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
                 agent, learn_sums = jax.lax.cond(ready_to_learn(ts.env_steps, ts.buffer), learn_beside_env,
                                                  no_learning, agent, ts.buffer, learn_key)
         with jax.named_scope("env_step"):
-            env_state = env.step(ts.env_state, action)
+            env_state = env.step(ts.env_state, action * action_authority(ts.env_steps))
         with jax.named_scope("replay_insert"):
             buffer = replay.insert(
                 ts.buffer,
@@ -247,6 +258,7 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
             "q_mean": ratio(s["q_mean"], s["updates"]),
             "target_mean": ratio(s["target_mean"], s["updates"]),
             **({"alpha": ratio(s["alpha"], s["updates"])} if acfg.algo == "sac" else {}),
+            **({"action_authority": action_authority(ts.env_steps)} if config.action_ramp_steps else {}),
             "episode_return": ratio(s["episode/sum_reward"], s["episodes"]),
             "episode_length": ratio(s["episode/length"], s["episodes"]),
         }

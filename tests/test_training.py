@@ -104,6 +104,27 @@ def test_buffer_holds_true_transitions_across_resets(run):
     assert 0 < term.sum() < term.size
 
 
+def test_the_action_ramp_scales_what_the_env_sees_and_not_what_the_buffer_stores(run):
+    # 2 chunks of 25 batched steps of 32 envs against a ramp of 3200 env steps from 0.2: the
+    # authority grows by 0.8 * 32 / 3200 per step, from 0.2 to 0.6 at the end of the second chunk.
+    config = dataclasses.replace(CONFIG, action_ramp_steps=3200, action_ramp_start=0.2)
+    init, train_chunk = make_train_fns(POINT_MASS, config)
+    ts = init(jax.random.PRNGKey(0))
+    authorities = []
+    for _ in range(2):
+        ts, m = train_chunk(ts)
+        authorities.append(float(m["action_authority"]))
+    np.testing.assert_allclose(authorities, [0.2 + 0.8 * 800 / 3200, 0.2 + 0.8 * 1600 / 3200], rtol=1e-6)
+    steps = 2 * config.steps_per_chunk
+    b = by_env(ts.buffer, steps)
+    authority = 0.2 + 0.8 * np.arange(steps) * config.num_envs / 3200  # before each step
+    moved = b["next_obs"][..., :2] - b["obs"][..., :2]  # next_obs is the step's own, also where an episode ended
+    np.testing.assert_allclose(moved, 0.1 * authority[None, :, None] * np.clip(b["action"], -1, 1), atol=1e-5)
+    assert np.abs(b["action"]).max() > 0.6  # the buffer holds the policy's action, beyond any authority used
+    # Off by default: no authority column, the env sees the policy's action as it is.
+    assert "action_authority" not in run["history"][0]
+
+
 def test_episode_stats_are_exact(run):
     """Rebuild every episode from the buffer and recompute each chunk's episode metrics."""
     steps = NUM_CHUNKS * CONFIG.steps_per_chunk
