@@ -20,8 +20,9 @@ trained with a different config is refused, not reused. Then the figures and tab
 (`retd3_jax.figures`) go to OUT/figures/<command>/.
 
 Every training flag of train.py is passed through (--num-envs, --total-steps, --seeds,
---eval-every, --hidden, --env-config JSON, ...; `--help` lists them), each to the algorithms that read
-it (--batch-size to the off-policy ones, --ppo-* to PPO); --algo-config adds per-algorithm overrides. Unlike train.py, the default is three seeds and --snapshots on (the gait figures need
+--eval-every, --hidden, --env-config JSON, ...; `--help` lists them), each to the algorithms that
+read it (--batch-size to the off-policy ones, --ppo-* to PPO); --algo-config adds per-algorithm
+overrides. Unlike train.py, the default is three seeds and --snapshots on (the gait figures need
 them). docs/experiments.md describes every output.
 """
 

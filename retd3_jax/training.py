@@ -182,10 +182,11 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
         return agent, dict(sums, updates=jnp.float32(config.updates_per_step))
 
     def action_authority(env_steps: jax.Array) -> jax.Array:
-        if not config.action_ramp_steps:
-            return jnp.ones(())
         progress = jnp.minimum(env_steps / config.action_ramp_steps, 1.0)
         return config.action_ramp_start + (1.0 - config.action_ramp_start) * progress
+
+    def as_env_sees_it(action: jax.Array, env_steps: jax.Array) -> jax.Array:
+        return action * action_authority(env_steps) if config.action_ramp_steps else action
 
     def iteration(carry: tuple[TrainState, dict[str, jax.Array]], _):
         ts, learn_totals = carry
@@ -206,7 +207,7 @@ def _make_chunk(env: Env, config: TrainConfig, axis_name: str | None = None, num
                 agent, learn_sums = jax.lax.cond(ready_to_learn(ts.env_steps, ts.buffer), learn_beside_env,
                                                  no_learning, agent, ts.buffer, learn_key)
         with jax.named_scope("env_step"):
-            env_state = env.step(ts.env_state, action * action_authority(ts.env_steps))
+            env_state = env.step(ts.env_state, as_env_sees_it(action, ts.env_steps))
         with jax.named_scope("replay_insert"):
             buffer = replay.insert(
                 ts.buffer,
