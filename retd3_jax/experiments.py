@@ -15,9 +15,8 @@ ablations retd3_pair and retd3_mean, the algorithm's name otherwise), `ablate-n`
 same --out can hold compare and ablate-n, and they then share RE-TD3's N = 4 run. A run whose
 directory already has summary.json is skipped, one that was cut off is resumed from its last
 checkpoint (or restarted if it had none), so rerunning the same command continues an interrupted
-experiment. A directory
-trained with a different config is refused, not reused. Then the figures and tables
-(`retd3_jax.figures`) go to OUT/figures/<command>/.
+experiment. A directory trained with a different config is refused, not reused. Then the figures
+and tables (`retd3_jax.figures`) go to OUT/figures/<command>/.
 
 Every training flag of train.py is passed through (--num-envs, --total-steps, --seeds,
 --eval-every, --hidden, --env-config JSON, ...; `--help` lists them), each to the algorithms that
@@ -289,7 +288,7 @@ def plan(args: argparse.Namespace) -> list[tuple[str, dict[str, Any]]]:
         for algo in args.algos:
             for lr in args.learning_rates:
                 o = dict(shared_for(base, algo), algo=algo, actor_lr=lr)
-                if algo != "ppo":  # PPO's one rate is actor_lr
+                if algo in config.READ_BY["critic_lr"]:  # PPO's one rate is actor_lr
                     o["critic_lr"] = lr
                 if algo in ENSEMBLE_ALGORITHMS and args.n_critics is not None:
                     o["n_critics"] = args.n_critics

@@ -23,11 +23,11 @@ from retd3_jax import config, envs, evaluation, launch, policy_file, rundir, run
 
 ROOT = Path(__file__).resolve().parent.parent
 # Small enough for a CPU: 8 envs, tiny networks, 100-step episodes.
-SMALL = [
-    "--num-envs", "8", "--buffer-size", "4000", "--batch-size", "64", "--learning-starts", "200",
-    "--hidden", "32", "32", "--eval-episodes", "1", "--steps-per-chunk", "16",
+SMALL_COMMON = [
+    "--num-envs", "8", "--hidden", "32", "32", "--eval-episodes", "1", "--steps-per-chunk", "16",
     "--env-config", '{"episode_length": 100}', "--no-progress",
 ]
+SMALL = SMALL_COMMON + ["--buffer-size", "4000", "--batch-size", "64", "--learning-starts", "200"]  # off-policy
 
 
 @pytest.mark.parametrize(
@@ -367,10 +367,9 @@ def test_every_baseline_trains_end_to_end_through_train_py(algo, columns, tmp_pa
         return compile_lowered(self, compiler_options, **kwargs)
 
     monkeypatch.setattr(jax.stages.Lowered, "compile", recording_compile)
-    # PPO is given only the flags it reads (no replay, batch or learning start)
-    small = SMALL if algo != "ppo" else SMALL[8:] + ["--num-envs", "8", "--ppo-unroll-length", "16"]
+    small = SMALL if algo != "ppo" else SMALL_COMMON + ["--ppo-unroll-length", "16"]  # only the flags it reads
     rc = train.main(small + fast + ["--algo", algo, "--total-steps", "512", "--eval-every", "256",
-                                             "--checkpoint-every", "512", "--logdir", str(tmp_path), "--run-name", algo])
+                                    "--checkpoint-every", "512", "--logdir", str(tmp_path), "--run-name", algo])
     assert rc == 0
     assert ("(--fast-compile)" in capsys.readouterr().out) == bool(fast)
     # init, the training chunk (always with concurrent CUDA graphs) and the evaluation; with
