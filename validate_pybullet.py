@@ -3,13 +3,15 @@
 
     python validate_pybullet.py --policy RUN_DIR_OR_POLICY_FILE [--episodes K] [--steps 600] [--seed S]
                                 [--json OUT.json] [--plot OUT.png] [--gui] [--frames DIR] [--no-mjx]
+                                [--mjx-model '{"solver": {...}, "contact": {...}}']
 
 PyBullet runs pybullet's own `laikago_toes_zup.urdf` (retd3_jax/pybullet_sim.py) with the policy's
 NumPy forward pass; the MJX env `LaikagoWalk` is built from the env config in the policy's spec and
 driven from a host loop with the same NumPy policy. Episode k uses seed S + k: the MJX env draws its
 initial joint noise from PRNGKey(S + k) and the PyBullet episode starts from exactly those joint
 angles, so the two simulators are compared from the same state. Both run the env config the policy
-was trained with (action scale, generator, reward, termination, init noise); its spec must equal
+was trained with (action scale, generator, reward, termination, init noise; `--mjx-model` swaps
+MJX's solver or contact model for another, to measure which model PyBullet agrees with); its spec must equal
 what this code builds from that config (`policy_file.task_spec`) in every entry that defines what an
 action means, so other robot constants or a spec that contradicts its config are refused.
 Every episode is judged in each simulator by the task's walking standard (`retd3_jax.envs.walking`,
@@ -59,6 +61,8 @@ TABLE_ROWS = (
     ("energy_per_step", "energy per step (J)", "{:.3f}"),
 )
 FRAMES_PER_EPISODE = 6
+# Env config groups that change how MJX simulates, not what the task or an action is.
+MJX_MODEL_KEYS = ("solver", "contact")
 
 
 class ValidationError(Exception):
@@ -187,14 +191,17 @@ def validate(
     steps: int = robot.EPISODE_STEPS,
     seed: int = 0,
     mjx: MjxReplay | None = None,
+    mjx_config: dict[str, Any] | None = None,
     run_mjx: bool = True,
     gui: bool = False,
     frames: FrameWriter | None = None,
     log=print,
 ) -> dict[str, Any]:
-    """Run `episodes` paired episodes; returns the report (per-episode summaries and traces)."""
+    """Run `episodes` paired episodes; returns the report (per-episode summaries and traces).
+
+    `mjx_config`: the env config MJX runs (default `env_config`), for a replay under another physics model."""
     if run_mjx and mjx is None:
-        mjx = MjxReplay(env_config)
+        mjx = MjxReplay(mjx_config or env_config)
         log("compiling the MJX env (about 30 s on CPU) ...")
         log(f"  compiled in {mjx.compile():.1f} s")
     bullet = LaikagoBullet(env_config, gui=gui)
@@ -371,9 +378,24 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--gui", action="store_true", help="PyBullet GUI in real time (needs a display)")
     ap.add_argument("--frames", type=Path, help="save a few offscreen PyBullet frames per episode here (PNG)")
     ap.add_argument("--no-mjx", action="store_true", help="PyBullet only (no gap; skips the MJX compile)")
+    ap.add_argument("--mjx-model", metavar="JSON", default=None,
+                    help="replay in MJX under another physics model than the policy trained in: a JSON object of "
+                         f"the env config groups {' and '.join(MJX_MODEL_KEYS)}, e.g. "
+                         "'{\"solver\": {\"iterations\": 4}, \"contact\": {\"solref\": [0.01, 1]}}' "
+                         "(PyBullet is unchanged)")
     args = ap.parse_args(argv)
     if args.episodes < 1 or args.steps < 1:
         ap.error("--episodes and --steps must be at least 1")
+    if args.mjx_model is not None:
+        try:
+            args.mjx_model = json.loads(args.mjx_model)
+        except json.JSONDecodeError as e:
+            ap.error(f"--mjx-model is not JSON ({e})")
+        if not isinstance(args.mjx_model, dict) or not set(args.mjx_model) <= set(MJX_MODEL_KEYS):
+            ap.error(f"--mjx-model takes a JSON object of {' and '.join(MJX_MODEL_KEYS)} only, "
+                     f"got {sorted(args.mjx_model) if isinstance(args.mjx_model, dict) else args.mjx_model!r}")
+        if args.no_mjx:
+            ap.error("--mjx-model needs the MJX replay: drop --no-mjx")
     return args
 
 
@@ -390,9 +412,19 @@ def main(argv: list[str] | None = None, mjx: MjxReplay | None = None) -> int:
     path = policy_file.resolve(args.policy)
     print(f"policy {path}: {len(policy.layers)} layers, spec matches this task")
     frames = FrameWriter(args.frames, args.steps) if args.frames else None
+    mjx_config = None
+    if args.mjx_model:
+        from retd3_jax.envs import laikago
+
+        try:
+            mjx_config = laikago.resolved_config(env_config, **args.mjx_model)
+        except (KeyError, TypeError, ValueError) as e:
+            print(f"validate_pybullet: refused: --mjx-model: {e}", file=sys.stderr)
+            return 2
+        print(f"MJX replays under solver {mjx_config['solver']}, contact {mjx_config['contact']}")
     try:
         report = validate(
-            policy, env_config, episodes=args.episodes, steps=args.steps, seed=args.seed, mjx=mjx,
+            policy, env_config, episodes=args.episodes, steps=args.steps, seed=args.seed, mjx=mjx, mjx_config=mjx_config,
             run_mjx=not args.no_mjx, gui=args.gui, frames=frames,
             log=lambda s: print(s, flush=True),
         )
@@ -402,6 +434,8 @@ def main(argv: list[str] | None = None, mjx: MjxReplay | None = None) -> int:
     report["policy"] = str(path)
     report["command"] = " ".join(["python", "validate_pybullet.py", *(sys.argv[1:] if argv is None else argv)])
     report["env_config"] = env_config
+    if mjx_config is not None:
+        report["mjx_model"] = {k: mjx_config[k] for k in MJX_MODEL_KEYS}
     print()
     print(format_table(report))
     if frames is not None:

@@ -66,6 +66,7 @@ CONTROL_DT = SIM_DT * SUBSTEPS
 EPISODE_STEPS = 600
 TOE_RADIUS = 0.03
 FRICTION = 1.0
+TOE_SOLREF = (0.02, 1.0)  # MuJoCo's default soft contact: 0.02 s time constant, critically damped
 CONTACT_MARGIN = 0.005  # a toe counts as in contact when its sphere is within this of the floor
 
 # Observation layout (37): name -> (start, stop).

@@ -118,6 +118,34 @@ def test_solver_option_reaches_both_models_and_defaults_to_the_scene():
         envs.make("LaikagoWalk", solver={"iterations": 2.5})
 
 
+def _standing_height(env, seconds: float = 2.0) -> float:
+    """Base height after standing on `home` under PD (C MuJoCo on the env's model)."""
+    data = mujoco.MjData(env.mj_model)
+    mujoco.mj_resetDataKeyframe(env.mj_model, data, env.mj_model.key("home").id)
+    data.ctrl[:] = data.qpos[7:]
+    mujoco.mj_step(env.mj_model, data, int(seconds / env.mj_model.opt.timestep))
+    return float(data.qpos[2])
+
+
+def test_contact_solref_sets_both_sides_of_the_toe_contact_and_stiffens_it():
+    default = envs.make("LaikagoWalk")
+    contact = np.r_[[default.mj_model.geom(n).id for n in robot.TOE_LINKS], default.mj_model.geom("floor").id]
+    np.testing.assert_allclose(default.mj_model.geom_solref[contact], [robot.TOE_SOLREF] * 5)
+    stiff = envs.make("LaikagoWalk", contact={"solref": [0.008, 1.0]})
+    direct = envs.make("LaikagoWalk", contact={"solref": [-10000.0, -330.0]}, terrain={"kind": "rough"})
+    np.testing.assert_allclose(stiff.mj_model.geom_solref[contact], [[0.008, 1.0]] * 5)
+    np.testing.assert_allclose(np.asarray(stiff.mjx_model.geom_solref)[contact], [[0.008, 1.0]] * 5)
+    # The heightfield is the ground there, and gets the contact too.
+    np.testing.assert_allclose(direct.mj_model.geom_solref[direct._contact_geoms], [[-10000.0, -330.0]] * 5)
+    # Other geoms keep MuJoCo's default.
+    others = np.setdiff1d(np.arange(stiff.mj_model.ngeom), contact)
+    np.testing.assert_allclose(stiff.mj_model.geom_solref[others], default.mj_model.geom_solref[others])
+    # A stiffer contact lets the toes sink less: the standing base is higher (about 1.5 mm here).
+    assert _standing_height(stiff) > _standing_height(default) + 1e-3
+    for bad in ([0.004, 1.0], [0.01], [-1.0, 1.0], [0.01, 0.0]):
+        with pytest.raises(ValueError, match=re.escape("'contact.solref' must be (time constant >= 2 sim_dt = 0.008 s")):
+            envs.make("LaikagoWalk", contact={"solref": bad})
+
 def test_observation_layout_at_reset(single, env):
     reset, _ = single
     state = reset(jax.random.PRNGKey(3))

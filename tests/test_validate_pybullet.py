@@ -248,6 +248,28 @@ def test_main_writes_json_and_plot(mjx, zero_policy, tmp_path, capsys):
     assert "episode 1/1" in printed and "pybullet" in printed and "mjx" in printed
 
 
+def test_mjx_model_swaps_only_the_mjx_physics(mjx, zero_policy, tmp_path, capsys):
+    runs = {}
+    for name, extra, replay in (("default", [], mjx), ("stiff", ["--mjx-model", '{"contact": {"solref": [0.008, 1]}}'], None)):
+        out = tmp_path / f"{name}.json"
+        assert vp.main(["--policy", str(zero_policy), "--steps", "30", "--json", str(out), *extra], mjx=replay) == 0
+        runs[name] = json.loads(out.read_text())
+    assert runs["stiff"]["mjx_model"]["contact"] == {"solref": [0.008, 1]}
+    assert runs["stiff"]["mjx_model"]["solver"] == runs["default"]["env_config"]["solver"]
+    assert "mjx_model" not in runs["default"]
+    (default,), (stiff,) = runs["default"]["episodes"], runs["stiff"]["episodes"]
+    assert stiff["pybullet"] == default["pybullet"]  # PyBullet is untouched
+    # A stiffer toe contact sinks less: MJX's base rides higher (about 1.5 mm standing).
+    assert stiff["mjx"]["com_mean"] > default["mjx"]["com_mean"] + 5e-4
+    for bad, message in (('{"action_scale": 0.1}', "--mjx-model takes a JSON object of solver and contact only"),
+                         ("{solver", "--mjx-model is not JSON")):
+        with pytest.raises(SystemExit) as exit_info:
+            vp.main(["--policy", str(zero_policy), "--mjx-model", bad])
+        assert exit_info.value.code == 2 and message in capsys.readouterr().err
+    assert vp.main(["--policy", str(zero_policy), "--mjx-model", '{"contact": {"solref": [0.001, 1]}}']) == 2
+    assert "--mjx-model: LaikagoWalk config 'contact.solref' must be" in capsys.readouterr().err
+
+
 def _save_with(path: Path, **changes) -> Path:
     config = default_config()
     for key, value in changes.get("config", {}).items():

@@ -80,6 +80,10 @@ def default_config() -> config_dict.ConfigDict:
         # (docs/model.md, "Solver"); the scene's own settings by default.
         solver=config_dict.create(iterations=robot.SOLVER_ITERATIONS, ls_iterations=robot.SOLVER_LS_ITERATIONS,
                                   cone=robot.FRICTION_CONE),
+        # The toe-ground contact's MuJoCo solref: (time constant s, damping ratio), or (-stiffness,
+        # -damping). MuJoCo's default by default; a stiffer contact brings MJX's gait speed and COM
+        # height to PyBullet's (docs/sim2sim.md, "Contact and solver variants").
+        contact=config_dict.create(solref=robot.TOE_SOLREF),
         terrain=terrain.default_config(),
         **randomize.default_configs(),
     )
@@ -178,6 +182,13 @@ def _validate(config: config_dict.ConfigDict) -> None:
     if config.solver.cone not in robot.FRICTION_CONES:
         raise ValueError(f"LaikagoWalk config 'solver.cone' must be one of {list(robot.FRICTION_CONES)}, "
                          f"got {config.solver.cone!r}")
+    solref = tuple(config.contact.solref)
+    timeconst_ok = len(solref) == 2 and solref[0] >= 2 * config.sim_dt and solref[1] > 0
+    direct_ok = len(solref) == 2 and solref[0] < 0 and solref[1] <= 0
+    if not (timeconst_ok or direct_ok):
+        # MuJoCo would silently raise a time constant below two time steps to two time steps.
+        raise ValueError(f"LaikagoWalk config 'contact.solref' must be (time constant >= 2 sim_dt = {2 * config.sim_dt:g} s, "
+                         f"damping ratio > 0) or (-stiffness < 0, -damping <= 0), got {list(solref)}")
     terrain.validate(config.terrain)
     randomize.validate(config)
 
@@ -205,6 +216,10 @@ class LaikagoWalk(Env):
         mj_model.opt.ls_iterations = cfg.solver.ls_iterations
         mj_model.opt.cone = {"pyramidal": mujoco.mjtCone.mjCONE_PYRAMIDAL,
                              "elliptic": mujoco.mjtCone.mjCONE_ELLIPTIC}[cfg.solver.cone]
+        toe_geoms = [mj_model.geom(n).id for n in robot.TOE_LINKS]
+        ground_geoms = [mj_model.geom(n).id for n in ground]
+        # Both sides of the contact, so MuJoCo's mixing of the two geoms' solref leaves it as given.
+        mj_model.geom_solref[toe_geoms + ground_geoms] = np.asarray(cfg.contact.solref, dtype=np.float64)
         self.mj_model = mj_model
         self._mjx_model = mjx.put_model(mj_model, impl="jax")
         self._n_substeps = int(cfg.n_substeps)
@@ -214,8 +229,8 @@ class LaikagoWalk(Env):
         self._joint_lower, self._joint_upper = (jnp.asarray(v) for v in robot.urdf_joint_limits())
         self._toe_body_ids = np.array([mj_model.body(n).id for n in robot.TOE_LINKS])
         self._base_body_id = mj_model.body(robot.BASE_LINK).id
-        self._ground_geoms = np.array([mj_model.geom(n).id for n in ground])
-        self._contact_geoms = np.concatenate([[mj_model.geom(n).id for n in robot.TOE_LINKS], self._ground_geoms])
+        self._ground_geoms = np.array(ground_geoms)
+        self._contact_geoms = np.array(toe_geoms + ground_geoms)
         # subtree[i, j] = 1 where body j lies in body i's subtree (for body_subtreemass).
         subtree = np.eye(mj_model.nbody)
         for j in range(mj_model.nbody - 1, 0, -1):
