@@ -1,8 +1,8 @@
 #!/usr/bin/env python
 """Replay a policy in PyBullet and in the MJX env: each episode's walking verdict in both, and the gap.
 
-    python validate_pybullet.py --policy RUN_DIR_OR_POLICY_FILE [--episodes K] [--steps 600] [--seed S]
-                                [--json OUT.json] [--plot OUT.png] [--gui] [--frames DIR] [--no-mjx]
+    python validate_pybullet.py --policy RUN_DIR_OR_POLICY_FILE [...] [--episodes K] [--steps 600] [--seed S]
+                                [--json OUT.json] [--no-traces] [--plot OUT.png] [--gui] [--frames DIR] [--no-mjx]
                                 [--mjx-model '{"solver": {...}, "contact": {...}}']
 
 PyBullet runs pybullet's own `laikago_toes_zup.urdf` (retd3_jax/pybullet_sim.py) with the policy's
@@ -17,7 +17,9 @@ action means, so other robot constants or a spec that contradicts its config are
 Every episode is judged in each simulator by the task's walking standard (`retd3_jax.envs.walking`,
 episodes of the config's episode_length); the report gives each simulator's walking rate, the
 fraction of episodes on which the two give the same verdict, and the forward-speed gap
-|v_pybullet - v_mjx| / v_mjx (mean over episodes). docs/sim2sim.md has the measured gap.
+|v_pybullet - v_mjx| / v_mjx (mean over episodes). Several policies (all seeds of a run) are replayed
+in turn, each from the same episode seeds, and pooled (`all_policies` in the JSON). docs/sim2sim.md
+has the measured gap.
 
 Exit status: 0 on success, 2 for a missing, unreadable or mismatched policy (or bad arguments), 1 if
 a simulator fails.
@@ -369,7 +371,9 @@ def write_plot(report: dict[str, Any], path: Path) -> None:
 # --- CLI ------------------------------------------------------------------------------------------
 def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0], formatter_class=argparse.RawDescriptionHelpFormatter)
-    ap.add_argument("--policy", required=True, help="run directory holding policy.npz, or the policy file")
+    ap.add_argument("--policy", required=True, nargs="+",
+                    help="run directory holding policy.npz, or the policy file; several (e.g. RUN/policy_seed*.npz) "
+                         "are replayed one after another, compiling MJX once, and pooled")
     ap.add_argument("--episodes", type=int, default=1)
     ap.add_argument("--steps", type=int, default=robot.EPISODE_STEPS, help="control steps per episode (50 Hz)")
     ap.add_argument("--seed", type=int, default=0, help="episode k uses seed + k")
@@ -378,6 +382,7 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     ap.add_argument("--gui", action="store_true", help="PyBullet GUI in real time (needs a display)")
     ap.add_argument("--frames", type=Path, help="save a few offscreen PyBullet frames per episode here (PNG)")
     ap.add_argument("--no-mjx", action="store_true", help="PyBullet only (no gap; skips the MJX compile)")
+    ap.add_argument("--no-traces", action="store_true", help="leave the per-step traces out of --json")
     ap.add_argument("--mjx-model", metavar="JSON", default=None,
                     help="replay in MJX under another physics model than the policy trained in: a JSON object of "
                          f"the env config groups {' and '.join(MJX_MODEL_KEYS)}, e.g. "
@@ -386,6 +391,8 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
     args = ap.parse_args(argv)
     if args.episodes < 1 or args.steps < 1:
         ap.error("--episodes and --steps must be at least 1")
+    if len(args.policy) > 1 and (args.plot or args.frames or args.gui):
+        ap.error("--plot, --frames and --gui take one --policy")
     if args.mjx_model is not None:
         try:
             args.mjx_model = json.loads(args.mjx_model)
@@ -401,58 +408,109 @@ def parse_args(argv: list[str] | None) -> argparse.Namespace:
 
 def main(argv: list[str] | None = None, mjx: MjxReplay | None = None) -> int:
     args = parse_args(argv)
-    try:
-        policy, env_config = load_policy(args.policy)
-    except policy_file.PolicyFileError as e:
-        print(f"validate_pybullet: refused: {e}", file=sys.stderr)
-        return 2
+    loaded = []
+    for given in args.policy:
+        try:
+            loaded.append((policy_file.resolve(given), *load_policy(given)))
+        except policy_file.PolicyFileError as e:
+            print(f"validate_pybullet: refused: {e}", file=sys.stderr)
+            return 2
     if args.gui and sys.platform.startswith("linux") and not (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         print("validate_pybullet: --gui needs a display (DISPLAY is not set); use --frames DIR to render offscreen", file=sys.stderr)
         return 2
-    path = policy_file.resolve(args.policy)
-    print(f"policy {path}: {len(policy.layers)} layers, spec matches this task")
-    frames = FrameWriter(args.frames, args.steps) if args.frames else None
-    mjx_config = None
-    if args.mjx_model:
-        from retd3_jax.envs import laikago
+    command = " ".join(["python", "validate_pybullet.py", *(sys.argv[1:] if argv is None else argv)])
+    replays: dict[str, MjxReplay] = {}  # one compile per distinct MJX config, shared by the policies
+    reports = []
+    for k, (path, policy, env_config) in enumerate(loaded):
+        print(f"policy {path}: {len(policy.layers)} layers, spec matches this task"
+              + (f" ({k + 1} of {len(loaded)})" if len(loaded) > 1 else ""))
+        mjx_config = None
+        if args.mjx_model:
+            from retd3_jax.envs import laikago
 
+            try:
+                mjx_config = laikago.resolved_config(env_config, **args.mjx_model)
+            except (KeyError, TypeError, ValueError) as e:
+                print(f"validate_pybullet: refused: --mjx-model: {e}", file=sys.stderr)
+                return 2
+            print(f"MJX replays under solver {mjx_config['solver']}, contact {mjx_config['contact']}")
+        if mjx is None and not args.no_mjx:
+            key = json.dumps(mjx_config or env_config, sort_keys=True, default=list)
+            if key not in replays:
+                replays[key] = MjxReplay(mjx_config or env_config)
+                print("compiling the MJX env (about 30 s on CPU) ...", flush=True)
+                print(f"  compiled in {replays[key].compile():.1f} s", flush=True)
+            replay = replays[key]
+        else:
+            replay = mjx
+        frames = FrameWriter(args.frames, args.steps) if args.frames else None
         try:
-            mjx_config = laikago.resolved_config(env_config, **args.mjx_model)
-        except (KeyError, TypeError, ValueError) as e:
-            print(f"validate_pybullet: refused: --mjx-model: {e}", file=sys.stderr)
-            return 2
-        print(f"MJX replays under solver {mjx_config['solver']}, contact {mjx_config['contact']}")
-    try:
-        report = validate(
-            policy, env_config, episodes=args.episodes, steps=args.steps, seed=args.seed, mjx=mjx, mjx_config=mjx_config,
-            run_mjx=not args.no_mjx, gui=args.gui, frames=frames,
-            log=lambda s: print(s, flush=True),
-        )
-    except Exception as e:  # a simulator failing is reported, not dumped
-        print(f"validate_pybullet: a simulator failed: {type(e).__name__}: {e}", file=sys.stderr)
-        return 1
-    report["policy"] = str(path)
-    report["command"] = " ".join(["python", "validate_pybullet.py", *(sys.argv[1:] if argv is None else argv)])
-    report["env_config"] = env_config
-    if mjx_config is not None:
-        report["mjx_model"] = {k: mjx_config[k] for k in MJX_MODEL_KEYS}
-    print()
-    print(format_table(report))
-    if frames is not None:
-        print(f"frames: {len(frames.written)} written to {args.frames}" if frames.written else "frames: none written")
-        report["frames"] = frames.written
+            report = validate(
+                policy, env_config, episodes=args.episodes, steps=args.steps, seed=args.seed, mjx=replay,
+                mjx_config=mjx_config, run_mjx=not args.no_mjx, gui=args.gui, frames=frames,
+                log=lambda s: print(s, flush=True),
+            )
+        except Exception as e:  # a simulator failing is reported, not dumped
+            print(f"validate_pybullet: a simulator failed: {type(e).__name__}: {e}", file=sys.stderr)
+            return 1
+        report["policy"] = str(path)
+        report["command"] = command
+        report["env_config"] = env_config
+        if mjx_config is not None:
+            report["mjx_model"] = {key: mjx_config[key] for key in MJX_MODEL_KEYS}
+        if args.no_traces:
+            for episode in report["episodes"]:
+                episode.pop("traces", None)
+        print()
+        print(format_table(report))
+        if frames is not None:
+            print(f"frames: {len(frames.written)} written to {args.frames}" if frames.written else "frames: none written")
+            report["frames"] = frames.written
+        reports.append(report)
+    if len(reports) == 1:
+        out = reports[0]
+    else:
+        out = {"command": command, "policies": reports, "all_policies": _pooled(reports)}
+        print()
+        print(format_pooled(out["all_policies"]))
     if args.json:
         args.json.parent.mkdir(parents=True, exist_ok=True)
-        args.json.write_text(json.dumps(_finite(report), indent=1))
+        args.json.write_text(json.dumps(_finite(out), indent=1))
         print(f"json: {args.json}")
     if args.plot:
         try:
-            write_plot(report, args.plot)
+            write_plot(reports[0], args.plot)
             print(f"plot: {args.plot}")
         except Exception as e:
             print(f"plot: failed ({type(e).__name__}: {e})", file=sys.stderr)
             return 1
     return 0
+
+
+def _pooled(reports: list[dict[str, Any]]) -> dict[str, Any]:
+    """The walking summary over every episode of every policy, and how many policies walk (>= 90 %)."""
+    episodes = [e for r in reports for e in r["episodes"]]
+    sims = [s for s in SIMS if s in episodes[0]]
+    standard = walking.WalkingStandard(**reports[0]["walking"]["standard"])
+    pooled = _walking_summary(episodes, sims, standard)
+    pooled.pop("seed_walks")
+    pooled["policies"] = len(reports)
+    pooled["episodes"] = len(episodes)
+    pooled["policies_walking"] = {s: int(sum(r["walking"]["seed_walks"][s] for r in reports)) for s in sims}
+    pooled["forward_speed"] = {s: float(np.mean([e[s]["forward_speed"] for e in episodes])) for s in sims}
+    return pooled
+
+
+def format_pooled(pooled: dict[str, Any]) -> str:
+    sims = list(pooled["rate"])
+    lines = [f"all {pooled['policies']} policies, {pooled['episodes']} episodes:"]
+    for s in sims:
+        lines.append(f"  {s:8s} walking rate {100 * pooled['rate'][s]:5.1f} %, policies walking (>= 90 %) "
+                     f"{pooled['policies_walking'][s]}/{pooled['policies']}, forward speed {pooled['forward_speed'][s]:.3f} m/s")
+    if "same_verdict" in pooled:
+        lines.append(f"  same verdict in {100 * pooled['same_verdict']:.1f} % of episodes; forward-speed gap "
+                     f"{100 * pooled['forward_speed_gap']:.1f} % (mean over episodes)")
+    return "\n".join(lines)
 
 
 def _finite(x: Any) -> Any:

@@ -248,19 +248,33 @@ def test_main_writes_json_and_plot(mjx, zero_policy, tmp_path, capsys):
     assert "episode 1/1" in printed and "pybullet" in printed and "mjx" in printed
 
 
-def test_mjx_model_swaps_only_the_mjx_physics(mjx, zero_policy, tmp_path, capsys):
-    runs = {}
-    for name, extra, replay in (("default", [], mjx), ("stiff", ["--mjx-model", '{"contact": {"solref": [0.008, 1]}}'], None)):
-        out = tmp_path / f"{name}.json"
-        assert vp.main(["--policy", str(zero_policy), "--steps", "30", "--json", str(out), *extra], mjx=replay) == 0
-        runs[name] = json.loads(out.read_text())
-    assert runs["stiff"]["mjx_model"]["contact"] == {"solref": [0.008, 1]}
-    assert runs["stiff"]["mjx_model"]["solver"] == runs["default"]["env_config"]["solver"]
-    assert "mjx_model" not in runs["default"]
-    (default,), (stiff,) = runs["default"]["episodes"], runs["stiff"]["episodes"]
-    assert stiff["pybullet"] == default["pybullet"]  # PyBullet is untouched
+def test_mjx_model_swaps_only_the_mjx_physics_and_several_policies_compile_once(mjx, zero_policy, tmp_path, capsys):
+    default_out, stiff_out = tmp_path / "default.json", tmp_path / "stiff.json"
+    assert vp.main(["--policy", str(zero_policy), "--steps", "30", "--json", str(default_out)], mjx=mjx) == 0
+    second = tmp_path / "second" / "policy.npz"
+    second.parent.mkdir()
+    second.write_bytes(zero_policy.read_bytes())
+    capsys.readouterr()
+    assert vp.main(["--policy", str(zero_policy), str(second.parent), "--steps", "30", "--episodes", "2", "--no-traces",
+                    "--mjx-model", '{"contact": {"solref": [0.008, 1]}}', "--json", str(stiff_out)]) == 0
+    assert capsys.readouterr().out.count("compiling the MJX env") == 1
+    default, stiff = json.loads(default_out.read_text()), json.loads(stiff_out.read_text())
+    assert [r["policy"] for r in stiff["policies"]] == [str(zero_policy), str(second)]
+    pooled = stiff["all_policies"]
+    assert (pooled["policies"], pooled["episodes"], pooled["same_verdict"]) == (2, 4, 1.0)
+    assert pooled["policies_walking"] == {"pybullet": 0, "mjx": 0}  # 30 steps are not the whole episode
+    first = stiff["policies"][0]
+    assert first["mjx_model"]["contact"] == {"solref": [0.008, 1]}
+    assert first["mjx_model"]["solver"] == default["env_config"]["solver"]
+    assert "mjx_model" not in default and "traces" not in first["episodes"][0] and "traces" in default["episodes"][0]
+    # The same policy from the same seeds: the same episodes, whichever file it came from.
+    assert stiff["policies"][1]["episodes"][0]["mjx"] == first["episodes"][0]["mjx"]
+    assert first["episodes"][0]["pybullet"] == default["episodes"][0]["pybullet"]  # PyBullet is untouched
     # A stiffer toe contact sinks less: MJX's base rides higher (about 1.5 mm standing).
-    assert stiff["mjx"]["com_mean"] > default["mjx"]["com_mean"] + 5e-4
+    assert first["episodes"][0]["mjx"]["com_mean"] > default["episodes"][0]["mjx"]["com_mean"] + 5e-4
+    with pytest.raises(SystemExit) as exit_info:
+        vp.main(["--policy", str(zero_policy), str(second), "--plot", str(tmp_path / "p.png")])
+    assert exit_info.value.code == 2 and "--plot, --frames and --gui take one --policy" in capsys.readouterr().err
     for bad, message in (('{"action_scale": 0.1}', "--mjx-model takes a JSON object of solver and contact only"),
                          ("{solver", "--mjx-model is not JSON")):
         with pytest.raises(SystemExit) as exit_info:
