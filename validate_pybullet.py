@@ -186,6 +186,13 @@ class FrameWriter:
             print(f"frames: rendering failed ({type(e).__name__}: {e}); continuing without frames", flush=True)
 
 
+def compiled_replay(env_config: dict[str, Any], log=print) -> MjxReplay:
+    mjx = MjxReplay(env_config)
+    log("compiling the MJX env (about 30 s on CPU) ...")
+    log(f"  compiled in {mjx.compile():.1f} s")
+    return mjx
+
+
 def validate(
     policy: policy_file.NumpyPolicy,
     env_config: dict[str, Any],
@@ -203,9 +210,7 @@ def validate(
 
     `mjx_config`: the env config MJX runs (default `env_config`), for a replay under another physics model."""
     if run_mjx and mjx is None:
-        mjx = MjxReplay(mjx_config or env_config)
-        log("compiling the MJX env (about 30 s on CPU) ...")
-        log(f"  compiled in {mjx.compile():.1f} s")
+        mjx = compiled_replay(mjx_config or env_config, log)
     bullet = LaikagoBullet(env_config, gui=gui)
     dt = bullet.dt
     standard = walking.WALKING_STANDARD.for_length(env_config.get("episode_length", robot.EPISODE_STEPS))
@@ -434,15 +439,12 @@ def main(argv: list[str] | None = None, mjx: MjxReplay | None = None) -> int:
                 print(f"validate_pybullet: refused: --mjx-model: {e}", file=sys.stderr)
                 return 2
             print(f"MJX replays under solver {mjx_config['solver']}, contact {mjx_config['contact']}")
+        replay = mjx
         if mjx is None and not args.no_mjx:
-            key = json.dumps(mjx_config or env_config, sort_keys=True, default=list)
-            if key not in replays:
-                replays[key] = MjxReplay(mjx_config or env_config)
-                print("compiling the MJX env (about 30 s on CPU) ...", flush=True)
-                print(f"  compiled in {replays[key].compile():.1f} s", flush=True)
-            replay = replays[key]
-        else:
-            replay = mjx
+            config_key = json.dumps(mjx_config or env_config, sort_keys=True, default=list)
+            if config_key not in replays:
+                replays[config_key] = compiled_replay(mjx_config or env_config, log=lambda s: print(s, flush=True))
+            replay = replays[config_key]
         frames = FrameWriter(args.frames, args.steps) if args.frames else None
         try:
             report = validate(
