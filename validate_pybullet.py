@@ -424,6 +424,10 @@ def main(argv: list[str] | None = None, mjx: MjxReplay | None = None) -> int:
         print("validate_pybullet: --gui needs a display (DISPLAY is not set); use --frames DIR to render offscreen", file=sys.stderr)
         return 2
     command = " ".join(["python", "validate_pybullet.py", *(sys.argv[1:] if argv is None else argv)])
+
+    def log(line: str) -> None:
+        print(line, flush=True)
+
     replays: dict[str, MjxReplay] = {}  # one compile per distinct MJX config, shared by the policies
     reports = []
     for k, (path, policy, env_config) in enumerate(loaded):
@@ -443,14 +447,13 @@ def main(argv: list[str] | None = None, mjx: MjxReplay | None = None) -> int:
         if mjx is None and not args.no_mjx:
             config_key = json.dumps(mjx_config or env_config, sort_keys=True, default=list)
             if config_key not in replays:
-                replays[config_key] = compiled_replay(mjx_config or env_config, log=lambda s: print(s, flush=True))
+                replays[config_key] = compiled_replay(mjx_config or env_config, log)
             replay = replays[config_key]
         frames = FrameWriter(args.frames, args.steps) if args.frames else None
         try:
             report = validate(
                 policy, env_config, episodes=args.episodes, steps=args.steps, seed=args.seed, mjx=replay,
-                mjx_config=mjx_config, run_mjx=not args.no_mjx, gui=args.gui, frames=frames,
-                log=lambda s: print(s, flush=True),
+                run_mjx=not args.no_mjx, gui=args.gui, frames=frames, log=log,
             )
         except Exception as e:  # a simulator failing is reported, not dumped
             print(f"validate_pybullet: a simulator failed: {type(e).__name__}: {e}", file=sys.stderr)
