@@ -117,7 +117,7 @@ def convert(urdf_path: Path, out_dir: Path) -> None:
     toe = ET.SubElement(default, "default", **{"class": "toe"})
     # Toes collide with the floor only (conaffinity 0: no toe-toe pairs): 4 contacts in MJX.
     ET.SubElement(toe, "geom", type="sphere", size=_fmt(robot.TOE_RADIUS), contype="1", conaffinity="0",
-                  condim="3", friction=f"{robot.FRICTION:g} 0.005 0.0001", group="3", density="0",
+                  condim="3", friction=f"{robot.FRICTION:g} 0.005 0.0001", solref=_fmt(robot.TOE_SOLREF), group="3", density="0",
                   rgba="0.2 0.2 0.2 1")
 
     world = ET.SubElement(root, "worldbody")
@@ -192,7 +192,7 @@ def _scene_xml(base_z: float | None = None) -> str:
   <include file="laikago.xml"/>
   <!-- Solver options for MJX speed and stability: docs/model.md. -->
   <option timestep="{robot.SIM_DT:g}" gravity="0 0 {-robot.GRAVITY:g}" integrator="implicitfast"
-          cone="pyramidal" solver="Newton" iterations="2" ls_iterations="6">
+          cone="{robot.FRICTION_CONE}" solver="Newton" iterations="{robot.SOLVER_ITERATIONS}" ls_iterations="{robot.SOLVER_LS_ITERATIONS}">
     <flag eulerdamp="disable"/>
   </option>
   <visual>
@@ -206,7 +206,7 @@ def _scene_xml(base_z: float | None = None) -> str:
   <worldbody>
     <light pos="0 0 3" dir="0 0 -1" directional="true"/>
     <geom name="floor" type="plane" size="0 0 0.05" material="grid" contype="0" conaffinity="1"
-          condim="3" friction="{robot.FRICTION:g} 0.005 0.0001"/>
+          condim="3" friction="{robot.FRICTION:g} 0.005 0.0001" solref="{_fmt(robot.TOE_SOLREF)}"/>
     <camera name="track" mode="trackcom" pos="0.6 -1.6 0.6" xyaxes="0.94 0.34 0 -0.12 0.34 0.93"/>
   </worldbody>
   <keyframe>

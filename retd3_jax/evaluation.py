@@ -95,12 +95,15 @@ def _make_episodes(env: Env, num_episodes: int, episode_length: int, params_per_
     return episodes
 
 
-def make_multi_seed_evaluate(env: Env, num_episodes: int, episode_length: int) -> Callable[[Any, jax.Array], EvalResult]:
+def make_multi_seed_evaluate(env: Env, num_episodes: int, episode_length: int,
+                             policy: Callable[[Any, jax.Array], jax.Array] = act_deterministic,
+                             ) -> Callable[[Any, jax.Array], EvalResult]:
     """`jax.vmap(make_evaluate(...))` over a leading seed axis of actor_params and keys, with the
     same episodes, but the seeds' episodes batched as one flat axis: one vmap level over the env
     instead of two, which halves the tracing of the MJX step (`training.over_seeds` says why
-    that counts)."""
-    episodes = _make_episodes(env, num_episodes, episode_length, params_per_episode=True)
+    that counts). `policy` as for `make_evaluate` (the open-loop generator's zero action in
+    `retd3_jax.sensitivity`)."""
+    episodes = _make_episodes(env, num_episodes, episode_length, params_per_episode=True, policy=policy)
 
     def evaluate(actor_params, keys):
         n_seeds = keys.shape[0]

@@ -7,6 +7,7 @@
     python -m retd3_jax.experiments plot --runs exp/retd3_n4 exp/td3 ...    # re-draw from run dirs
     python -m retd3_jax.experiments stats --runs exp/ --all-pairs    # IQM, intervals, P(improvement) only
     python -m retd3_jax.experiments curves --series RE-TD3=runs/a TD3=runs/b --out curves.png   # runs in progress too
+    python -m retd3_jax.experiments sensitivity --runs exp/retd3_n4 exp/td3 --generator --out tables/   # the standard varied
 
 `compare` trains one run directory per algorithm under --out (`<algo>_n<N>` for RE-TD3 and its
 ablations retd3_pair and retd3_mean, the algorithm's name otherwise), `ablate-n` one per N
@@ -205,20 +206,43 @@ def parser() -> argparse.ArgumentParser:
     cu.add_argument("--x", default="env_steps", choices=["env_steps", "updates", "wall_time"],
                     help="what the curves are drawn against: env steps per seed (default), gradient updates per "
                          "seed, or the run's wall clock (compilation included; compare runs of one machine only)")
+
+    from retd3_jax import sensitivity
+    from retd3_jax.envs import walking
+
+    se = sub.add_parser("sensitivity", help="the walking standard with its thresholds varied, judged on every final "
+                                            "evaluation episode of some runs", description=sensitivity.__doc__,
+                        formatter_class=argparse.RawDescriptionHelpFormatter)
+    source = se.add_mutually_exclusive_group(required=True)
+    source.add_argument("--runs", nargs="+", metavar="[LABEL=]RUN_DIR",
+                        help="run directories with final_eval.npz, one learner each (default label: the directory's name)")
+    source.add_argument("--episodes", type=Path, metavar="CSV",
+                        help="instead of --runs: a final_episodes.csv this command wrote, the tables recomputed from it")
+    se.add_argument("--generator", action="store_true",
+                    help=f"with --runs: also the open-loop generator (zero residual), labelled {sensitivity.GENERATOR!r}, "
+                         "evaluated as the training's final evaluation under the first run's env config and seeds")
+    se.add_argument("--env-config", type=parse_env_config, default=None, metavar="JSON",
+                    help="with --generator: LaikagoWalk overrides on top of the first run's env config, or a named set")
+    se.add_argument("--episode-length", type=parse_integer, default=None, metavar="STEPS",
+                    help="steps an episode must last to walk (default: the runs' episode length; with --episodes the "
+                         f"standard's {walking.WALKING_STANDARD.episode_length})")
+    se.add_argument("--out", type=Path, required=True, metavar="DIR",
+                    help=f"folder for {sensitivity.EPISODES_FILE}, {sensitivity.TABLE_FILE} and {sensitivity.MARKDOWN_FILE}")
     return p
 
 
-def parse_series(specs: Sequence[str]) -> dict[str, list[Path]]:
-    """`[LABEL=]PATH[,PATH...]` specs as {label: paths}, in order; a repeated label is an error."""
+def parse_series(specs: Sequence[str], flag: str = "--series", pool: bool = True) -> dict[str, list[Path]]:
+    """`[LABEL=]PATH[,PATH...]` specs as {label: paths}, in order; a repeated label is an error, and
+    so is a comma-separated pool unless `pool` (errors name `flag`)."""
     series: dict[str, list[Path]] = {}
     for spec in specs:
         label, sep, paths = spec.rpartition("=")
-        parts = [Path(x) for x in paths.split(",") if x]
+        parts = [Path(x) for x in (paths.split(",") if pool else [paths]) if x]
         if not parts:
-            raise ExperimentError(f"--series {spec!r}: no path")
+            raise ExperimentError(f"{flag} {spec!r}: no path")
         label = label if sep else parts[0].stem if parts[0].suffix == ".csv" else parts[0].name
         if label in series:
-            raise ExperimentError(f"--series: label {label!r} given twice (pool paths with commas)")
+            raise ExperimentError(f"{flag}: label {label!r} given twice" + (" (pool paths with commas)" if pool else ""))
         series[label] = parts
     return series
 
@@ -231,6 +255,36 @@ def draw_curves(args: argparse.Namespace) -> None:
     table = figures.make_curves(parse_series(args.series), args.out, args.x)
     print(table, end="")
     print(f"curves in {args.out} (numbers: {args.out.with_suffix('.json')})")
+
+
+def write_sensitivity(args: argparse.Namespace) -> None:
+    """The walking standard's sensitivity tables (`retd3_jax.sensitivity`) into args.out, printed."""
+    from retd3_jax import sensitivity
+    from retd3_jax.envs import walking
+
+    if args.episode_length is not None and args.episode_length < 1:
+        raise ExperimentError(f"--episode-length: must be positive, got {args.episode_length}")
+    if args.env_config is not None and not args.generator:
+        raise ExperimentError("--env-config: only with --generator (the env it evaluates the generator in)")
+    if args.episodes is not None:
+        if args.generator:
+            raise ExperimentError("--generator: needs --runs (it is evaluated under the first run's config); "
+                                  "an --episodes CSV keeps the generator's rows it has")
+        episodes = sensitivity.read_episodes(args.episodes)
+        length = args.episode_length or walking.WALKING_STANDARD.episode_length
+    else:
+        runs = {label: paths[0] for label, paths in parse_series(args.runs, "--runs", pool=False).items()}
+        if args.generator and sensitivity.GENERATOR in runs:
+            raise ExperimentError(f"--runs: label {sensitivity.GENERATOR!r} is --generator's; give that run another label")
+        episodes, length = sensitivity.read_runs(runs, args.episode_length)
+        if args.generator:
+            first = next(iter(runs.values()))
+            print(f"evaluating the open-loop generator under {first}'s config", flush=True)
+            seeds, result = sensitivity.generator_evaluation(first, args.env_config)
+            episodes = {sensitivity.GENERATOR: sensitivity.episode_rows(sensitivity.GENERATOR, seeds, result), **episodes}
+    markdown = sensitivity.write_sensitivity(episodes, args.out, length)
+    print(markdown, end="")
+    print(f"tables in {args.out}: {sensitivity.EPISODES_FILE}, {sensitivity.TABLE_FILE}, {sensitivity.MARKDOWN_FILE}")
 
 
 # ------------------------------------------------------------------------------------------------
@@ -463,6 +517,9 @@ def main(argv: list[str] | None = None) -> int:
     try:
         if args.command == "curves":
             draw_curves(args)
+            return 0
+        if args.command == "sensitivity":
+            write_sensitivity(args)
             return 0
         if args.command == "tune-table":
             if args.at_steps is not None and args.at_steps <= 0:

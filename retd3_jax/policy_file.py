@@ -152,6 +152,8 @@ def load(path: str | Path) -> NumpyPolicy:
             raise PolicyFileError(f"{path}: layer shapes do not chain ({k0.shape} then {k1.shape})")
     if layers[0][0].shape[0] != spec.get("obs_size") or layers[-1][0].shape[1] != spec.get("action_size"):
         raise PolicyFileError(f"{path}: weights do not match the spec's obs/action sizes")
+    if isinstance(spec.get("env_config"), dict):  # a file older than the model options replays as trained
+        spec["env_config"] = robot.with_model_before_options(spec["env_config"])
     return NumpyPolicy(layers, spec)
 
 

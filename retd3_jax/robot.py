@@ -11,6 +11,7 @@ Values read off pybullet 3.2.7's Laikago files are marked (pybullet); see docs/m
 
 from __future__ import annotations
 
+import copy
 import math
 from pathlib import Path
 
@@ -55,10 +56,11 @@ KD = 2.0
 TORQUE_LIMIT = 100.0  # URDF <limit effort="100">
 GRAVITY = 9.81
 SIM_DT = 0.004
-# The constraint solver of models/laikago_mjcf/scene.xml (Newton): cheap in MJX, where a vmapped
-# solver runs its full iteration count in every world, though not converged (docs/model.md).
-SOLVER_ITERATIONS = 2
-SOLVER_LS_ITERATIONS = 6
+# The constraint solver of models/laikago_mjcf/scene.xml (Newton). A vmapped solver runs its full
+# iteration count in every world; 4 iterations with the stiffer toe contact below match PyBullet's
+# gait speed within 5 % (2 iterations: 17 %) at 8 % of the physics rate (docs/model.md).
+SOLVER_ITERATIONS = 4
+SOLVER_LS_ITERATIONS = 10
 FRICTION_CONE = "pyramidal"
 FRICTION_CONES = ("pyramidal", "elliptic")
 SUBSTEPS = 5  # physics steps per control step -> 50 Hz control
@@ -66,7 +68,11 @@ CONTROL_DT = SIM_DT * SUBSTEPS
 EPISODE_STEPS = 600
 TOE_RADIUS = 0.03
 FRICTION = 1.0
-TOE_SOLREF = (0.02, 1.0)  # MuJoCo's default soft contact: 0.02 s time constant, critically damped
+TOE_SOLREF = (0.01, 1.0)  # toe-ground contact: 0.01 s time constant (MuJoCo's default 0.02), critically damped
+# The MJX model of an env config stored (a run's config.json, a policy file's spec) before the env
+# had the `solver` and `contact` options: it trained under these, and replays and resumes under them.
+MODEL_BEFORE_OPTIONS = {"solver": {"iterations": 2, "ls_iterations": 6, "cone": "pyramidal"},
+                        "contact": {"solref": [0.02, 1.0]}}
 CONTACT_MARGIN = 0.005  # a toe counts as in contact when its sphere is within this of the floor
 
 # Observation layout (37): name -> (start, stop).
@@ -214,3 +220,8 @@ def build_observation(joint_angles_urdf, joint_velocities_urdf, toe_heights, bas
         ],
         axis=-1,
     )
+
+
+def with_model_before_options(env_config: dict) -> dict:
+    """A stored env config with the model groups it predates (`MODEL_BEFORE_OPTIONS`) filled in."""
+    return {**copy.deepcopy(MODEL_BEFORE_OPTIONS), **env_config}

@@ -25,7 +25,7 @@ from typing import Any
 import jax
 import numpy as np
 
-from retd3_jax import envs, figures, policy_file
+from retd3_jax import envs, figures, policy_file, robot
 from retd3_jax.agents.off_policy import ENSEMBLE_ALGORITHMS
 from retd3_jax.config import RESUMABLE_CHANGES, defaults, legacy_normalization, flag, validate
 from retd3_jax.envs import walking
@@ -83,8 +83,9 @@ def load_run_config(run_dir: Path, overrides: dict[str, Any]) -> dict[str, Any]:
     """The saved config of a run to resume, with the few changes a resume may make (`overrides`:
     flags as given, None where not), validated."""
     saved = read_config(run_dir)
-    # A config may hold only the env's overrides: it resolves against the env's defaults.
-    saved["env"] = envs.resolved_config(**saved.get("env", {}))
+    # A config may hold only the env's overrides: it resolves against the env's defaults, but for the
+    # MJX model, which is the one it trained under.
+    saved["env"] = envs.resolved_config(**robot.with_model_before_options(saved.get("env", {})))
     for key, value in LEGACY_VALUES.items():
         if key not in saved:
             saved[key] = overrides.get(key) or value

@@ -2,9 +2,10 @@
 
     JAX_PLATFORMS=cpu python tests/flat_reference.py   # writes the file of this machine's fingerprint
 
-The stored rollout is that of the env at commit f7ab4a5, which had no terrain or perturbation code;
-`tests/test_terrain.py::test_flat_default_rollout_is_bit_identical_to_the_stored_one` replays it with
-the code of the tree and demands equal bits. Bits depend on the MuJoCo and XLA builds and the
+The stored rollout is that of the env at commit f7ab4a5, which had no terrain or perturbation code,
+under its model: 2 Newton iterations and MuJoCo's default toe contact, the named config
+`newton2_soft` today. `tests/test_terrain.py::test_flat_default_rollout_is_bit_identical_to_the_stored_one`
+replays it with the code of the tree under that config and demands equal bits. Bits depend on the MuJoCo and XLA builds and the
 CPU's instruction set, so each file records where it was made (`fingerprint`, also in its name)
 and the test compares with the file of its own fingerprint; where there is none it says so and
 skips rather than report a false difference.
@@ -57,17 +58,20 @@ def reference_path(fp: dict[str, str]) -> Path:
     return DATA / f"flat_rollout_mujoco{fp['mujoco']}_{digest}.npz"
 
 
+CONFIG = "newton2_soft"  # the stored rollouts' model, a key of envs.NAMED_CONFIGS
+
+
 def rollout(functions=None) -> dict[str, np.ndarray]:
-    """`NUM_ENVS` default envs (keys split from PRNGKey(0)) for `STEPS` zero-action steps, vmapped
-    and jitted; per step: qpos, qvel, obs, reward, done. `functions`: (env, jit(vmap(env.reset)),
-    jit(vmap(env.step))) of a default env, where the caller has them compiled already."""
+    """`NUM_ENVS` flat envs under `CONFIG` (keys split from PRNGKey(0)) for `STEPS` zero-action steps,
+    vmapped and jitted; per step: qpos, qvel, obs, reward, done. `functions`: (env,
+    jit(vmap(env.reset)), jit(vmap(env.step))) of such an env, where the caller has them compiled already."""
     import jax
     import jax.numpy as jnp
 
     from retd3_jax import envs
 
     if functions is None:
-        env = envs.make("LaikagoWalk")
+        env = envs.make("LaikagoWalk", **envs.NAMED_CONFIGS[CONFIG])
         functions = env, jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
     env, reset, step = functions
     state = reset(jax.random.split(jax.random.PRNGKey(0), NUM_ENVS))

@@ -71,7 +71,7 @@ def _model(iterations: int | None = None) -> tuple[mujoco.MjModel, mjx.Model]:
 
 def test_fixed_trip_step_is_mjx_step():
     m, mx = _model()
-    assert m.opt.iterations == 2  # a loop of more than one iteration to bound
+    assert m.opt.iterations > 1  # a loop of more than one iteration to bound
     data = _random_states(mx, m, 16)  # falling onto the floor from a random pose: contacts from the first steps
     reference_step = jax.jit(jax.vmap(lambda d: mjx.step(mx, d)))
     bounded_step = jax.jit(jax.vmap(fixed_trip_step(mx)))

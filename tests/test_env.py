@@ -96,9 +96,9 @@ def test_solver_option_reaches_both_models_and_defaults_to_the_scene():
     assert (default.config.solver.iterations, default.config.solver.ls_iterations, default.config.solver.cone) == (
         int(option["iterations"]), int(option["ls_iterations"]), option["cone"])
     assert default.mjx_model.opt.iterations == int(option["iterations"])
-    converged = envs.make("LaikagoWalk", solver={"iterations": 4, "ls_iterations": 10, "cone": "elliptic"})
+    converged = envs.make("LaikagoWalk", solver={"iterations": 8, "ls_iterations": 12, "cone": "elliptic"})
     for model in (converged.mj_model, converged.mjx_model):
-        assert (int(model.opt.iterations), int(model.opt.ls_iterations)) == (4, 10)
+        assert (int(model.opt.iterations), int(model.opt.ls_iterations)) == (8, 12)
         assert int(model.opt.cone) == int(mujoco.mjtCone.mjCONE_ELLIPTIC)
     # The option changes the physics: standing on the floor, 25 steps of MuJoCo under each.
     heights = []
@@ -141,7 +141,12 @@ def test_contact_solref_sets_both_sides_of_the_toe_contact_and_stiffens_it():
     others = np.setdiff1d(np.arange(stiff.mj_model.ngeom), contact)
     np.testing.assert_allclose(stiff.mj_model.geom_solref[others], default.mj_model.geom_solref[others])
     # A stiffer contact lets the toes sink less: the standing base is higher (about 1.5 mm here).
-    assert _standing_height(stiff) > _standing_height(default) + 1e-3
+    soft = envs.make("LaikagoWalk", contact={"solref": [0.02, 1.0]})
+    assert _standing_height(stiff) > _standing_height(soft) + 1e-3
+    # The named cheaper model: 2 iterations and MuJoCo's default contact on the same geoms.
+    cheap = envs.make("LaikagoWalk", **envs.NAMED_CONFIGS["newton2_soft"])
+    assert (cheap.mjx_model.opt.iterations, cheap.mjx_model.opt.ls_iterations) == (2, 6)
+    np.testing.assert_allclose(np.asarray(cheap.mjx_model.geom_solref)[contact], [[0.02, 1.0]] * 5)
     for bad in ([0.004, 1.0], [0.01], [-1.0, 1.0], [0.01, 0.0]):
         with pytest.raises(ValueError, match=re.escape("'contact.solref' must be (time constant >= 2 sim_dt = 0.008 s")):
             envs.make("LaikagoWalk", contact={"solref": bad})

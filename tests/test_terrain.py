@@ -85,7 +85,7 @@ def _zero_steps(functions, n, num_envs=2, key=0):
 
 
 # --- flat defaults -------------------------------------------------------------------------------
-def test_flat_default_rollout_is_bit_identical_to_the_stored_one(flat):
+def test_flat_default_rollout_is_bit_identical_to_the_stored_one():
     here = flat_reference.fingerprint()
     path = flat_reference.reference_path(here)
     if not path.is_file():
@@ -93,7 +93,7 @@ def test_flat_default_rollout_is_bit_identical_to_the_stored_one(flat):
         pytest.skip(f"no stored rollout for {here} (stored: {stored})")
     stored = np.load(path)
     assert json.loads(str(stored["fingerprint"])) == here
-    now = flat_reference.rollout(flat)
+    now = flat_reference.rollout(robustness.env_functions(_config(laikago.NAMED_CONFIGS[flat_reference.CONFIG])))
     for key in ("qpos", "qvel", "obs", "reward", "done"):
         np.testing.assert_array_equal(now[key], stored[key], err_msg=key)
 

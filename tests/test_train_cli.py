@@ -19,7 +19,8 @@ import numpy as np
 import pytest
 
 import train
-from retd3_jax import config, envs, evaluation, launch, policy_file, rundir, runner
+from retd3_jax import config, envs, evaluation, launch, policy_file, robot, rundir, runner
+from retd3_jax.pybullet_sim import zero_actor_params
 
 ROOT = Path(__file__).resolve().parent.parent
 # Small enough for a CPU: 8 envs, tiny networks, 100-step episodes.
@@ -224,6 +225,29 @@ def test_a_run_saved_before_the_critic_options_resumes_with_the_papers_critics(t
     assert config.train_config(cfg).agent.critics_hidden == (256, 256)
     with pytest.raises(rundir.RunError, match="--critic-layer-norm"):
         rundir.load_run_config(tmp_path, {"critic_layer_norm": True})
+
+
+def test_a_run_or_policy_saved_before_the_model_options_keeps_the_model_it_trained_under(tmp_path):
+    # Stored before the env had `solver` and `contact` (or only `solver`): 2 Newton iterations and
+    # MuJoCo's default contact, not today's default model, on resume and on replay.
+    cfg = config.resolve_config({"env": {"solver": {"iterations": 8}, "contact": {"solref": [0.008, 1.0]}}})
+    for dropped in (("solver", "contact"), ("contact",)):
+        old = dict(cfg, env={k: v for k, v in cfg["env"].items() if k not in dropped})
+        (tmp_path / "config.json").write_text(json.dumps(old))
+        env = rundir.load_run_config(tmp_path, {})["env"]
+        assert env["contact"]["solref"] == [0.02, 1.0]
+        assert env["solver"]["iterations"] == (2 if "solver" in dropped else 8)
+        spec = policy_file.task_spec(old["env"])
+        policy = policy_file.load(policy_file.save(tmp_path / "p.npz", zero_actor_params(), spec))
+        assert policy.spec["env_config"]["contact"] == {"solref": [0.02, 1.0]}
+        assert policy.spec["env_config"]["solver"]["iterations"] == env["solver"]["iterations"]
+        policy.spec["env_config"]["contact"]["solref"][0] = env["contact"]["solref"][0] = 9.0
+    # Stored with them: as stored.
+    (tmp_path / "config.json").write_text(json.dumps(cfg))
+    assert rundir.load_run_config(tmp_path, {})["env"] == cfg["env"]
+    policy = policy_file.load(policy_file.save(tmp_path / "p.npz", zero_actor_params(), policy_file.task_spec(cfg["env"])))
+    assert policy.spec["env_config"] == cfg["env"]
+    assert robot.MODEL_BEFORE_OPTIONS["contact"]["solref"] == [0.02, 1.0]  # the fills were copies
 
 
 def test_the_fast_preset_trains_at_toy_size_with_layer_norm_critics_and_exports_a_policy_that_loads(tmp_path):

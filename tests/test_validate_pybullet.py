@@ -25,17 +25,17 @@ from retd3_jax.pybullet_sim import LaikagoBullet, zero_actor_params
 ROOT = Path(__file__).resolve().parents[1]
 VALIDATOR = ROOT / "validate_pybullet.py"
 
-# Zero-residual gait, 300 control steps, seeds 0-2 (docs/sim2sim.md): measured |PyBullet - MJX| per
-# episode at most 0.041 m forward distance (of 1.2 m), 3.8 mm COM mean, 3.2 mm COM band, 24 % energy
-# per step (PyBullet's explicit PD at 4 ms spends more) and 1.5 % return under the paper's r_v; all
-# survive in both. The default r_v's drift penalty charges each simulator's own sideways sway, which
-# differs more: 5.3 % return gap (seed 1, 2026-12-15), hence 10 %.
+# Zero-residual gait, 300 control steps, seeds 0-2, the default model (docs/sim2sim.md): measured
+# |PyBullet - MJX| per episode at most 0.058 m forward distance (of 1.2 m), 0.46 mm COM mean, 3.5 mm
+# COM band, 19 % energy per step (PyBullet's explicit PD at 4 ms spends more) and 6.1 % return (the
+# default r_v's drift penalty charges each simulator's own sideways sway); all survive in both
+# (2026-12-25). The tolerances are about twice those.
 GAIT_STEPS = 300
 GAIT_SEEDS = 3
 TOL_DISTANCE = 0.10  # m
-TOL_COM_MEAN = 0.008  # m
+TOL_COM_MEAN = 0.002  # m: the stiffer toe contact puts MJX's COM at PyBullet's (4 mm lower under MuJoCo's default)
 TOL_COM_BAND = 0.008  # m
-TOL_ENERGY_REL = 0.45
+TOL_ENERGY_REL = 0.40
 TOL_RETURN_REL = 0.10
 # `python train.py --algo ppo --num-envs 512` at 5M env steps, seed 0 (tests/test_walking.py).
 DEFAULT_POLICY = ROOT / "tests" / "data" / "default_policy.npz"
@@ -53,8 +53,8 @@ vp = _load_validator()
 
 def _measured_config():
     """The default env with the 2 Hz generator the tolerances above were measured with. At the 3 Hz
-    default the open-loop gait differs more between the simulators (10 episodes: 3.20 m in PyBullet
-    against 3.90 m in MJX; docs/sim2sim.md), while a trained closed-loop policy agrees within 3 %."""
+    default the open-loop gait drifts more in MJX and runs 6 % faster there (100 episodes: 3.18 m
+    in PyBullet against 3.37 m in MJX; docs/sim2sim.md)."""
     config = default_config()
     config.generator.frequency = 2.0
     return config

@@ -115,11 +115,11 @@ def test_the_zero_residual_generator_fails_the_standard_in_mjx():
     episodes = 4
     result = jax.jit(make_evaluate(env, episodes, env.config.episode_length))(params, evaluation_key(0))
     result = jax.tree.map(lambda x: np.asarray(x)[None], result)  # one seed
-    # The whole 600 steps on its feet, but short of 6 m and more than 0.3 m off the line.
+    # The whole 600 steps on its feet and walking (2.5 m or more), but short of 6 m: the distance
+    # fails it in every episode (the line only in some: 0.17-1.2 m off it in PyBullet and MJX).
     np.testing.assert_array_equal(result.lengths, 600)
     last = result.metrics["forward_distance"][..., -1]
-    assert np.all((last > 3.0) & (last < STD.min_forward_distance)), last
-    assert np.all(np.abs(result.metrics["y_deviation"]).max(axis=-1) > STD.max_y_deviation)
+    assert np.all((last > 2.5) & (last < STD.min_forward_distance)), last
     assert not walks(result).any()
     assert eval_summary(result, 600)[0]["eval_walking_rate"] == 0.0
 

@@ -9,7 +9,7 @@
         <geom contype="0" conaffinity="0" group="1" density="0" rgba="0.85 0.85 0.85 1" />
       </default>
       <default class="toe">
-        <geom type="sphere" size="0.03" contype="1" conaffinity="0" condim="3" friction="1 0.005 0.0001" group="3" density="0" rgba="0.2 0.2 0.2 1" />
+        <geom type="sphere" size="0.03" contype="1" conaffinity="0" condim="3" friction="1 0.005 0.0001" solref="0.01 1" group="3" density="0" rgba="0.2 0.2 0.2 1" />
       </default>
     </default>
   </default>

@@ -3,7 +3,7 @@
   <include file="laikago.xml"/>
   <!-- Solver options for MJX speed and stability: docs/model.md. -->
   <option timestep="0.004" gravity="0 0 -9.81" integrator="implicitfast"
-          cone="pyramidal" solver="Newton" iterations="2" ls_iterations="6">
+          cone="pyramidal" solver="Newton" iterations="4" ls_iterations="10">
     <flag eulerdamp="disable"/>
   </option>
   <visual>
@@ -17,7 +17,7 @@
   <worldbody>
     <light pos="0 0 3" dir="0 0 -1" directional="true"/>
     <geom name="floor" type="plane" size="0 0 0.05" material="grid" contype="0" conaffinity="1"
-          condim="3" friction="1 0.005 0.0001"/>
+          condim="3" friction="1 0.005 0.0001" solref="0.01 1"/>
     <camera name="track" mode="trackcom" pos="0.6 -1.6 0.6" xyaxes="0.94 0.34 0 -0.12 0.34 0.93"/>
   </worldbody>
   <keyframe>

@@ -106,13 +106,18 @@ def _apply_overrides(config: config_dict.ConfigDict, overrides: dict[str, Any], 
 
 
 # Named override sets, for `--env-config NAME`. robust: the config the robustness goals were met
-# with (docs/terrain.md, "Training on it"): 4 solver iterations, a residual range that can catch a
-# push, 6 cm bumps shifted per episode, the randomised model PyBullet can reproduce, observation
-# noise and pushes to 1.2 m/s in any direction.
+# with (docs/terrain.md, "Training on it"): MuJoCo's default toe contact (0.02, 1), which it was
+# trained and measured under, a residual range that can catch a push, 6 cm bumps shifted per
+# episode, the randomised model PyBullet can reproduce, observation noise and pushes to 1.2 m/s in
+# any direction.
+# newton2_soft: the cheaper MJX model that PyBullet agrees with less (2 Newton iterations, MuJoCo's
+# default toe contact; docs/model.md), which the ablations and benchmarks in docs/ that say so ran under.
 NAMED_CONFIGS: dict[str, dict[str, Any]] = {
+    "newton2_soft": robot.MODEL_BEFORE_OPTIONS,
     "robust": {
         "action_scale": 0.25,
         "solver": {"iterations": 4, "ls_iterations": 10},
+        "contact": {"solref": [0.02, 1.0]},
         "terrain": {"kind": "rough", "shift": 1.0, "rough": {"relief": 0.06}},
         "randomize": {"friction": [0.4, 1.0], "mass_scale": [0.9, 1.1], "kp_scale": [0.9, 1.1],
                       "kd_scale": [0.8, 1.2], "action_delay": [0, 1]},

@@ -5,9 +5,9 @@ An evaluation episode walks when it lasts the whole episode without a fall, ends
 `max_y_deviation` from the start line, and keeps its centre of mass in a band (max - min height
 over the episode) of at most `max_com_band`.
 
-The zero-residual 3 Hz generator (a zero action) walks 3.6-3.9 m in 600 steps and drifts
-1.0-1.2 m off the line, so it fails twice: 6 m is 1.5 times its distance and 0.3 m a quarter of
-its drift. A seed walks once at least `WALKING_RATE_TO_WALK` of its evaluation episodes (at least
+The zero-residual 3 Hz generator (a zero action) walks 2.9-4.1 m in 600 steps in MJX (3.0-3.8 m
+in PyBullet; 100 episodes, docs/sim2sim.md), so the distance fails it in every episode: 6 m is
+1.8 times its mean. It drifts 0.04-1.5 m off the line, so the 0.3 m line fails it in some. A seed walks once at least `WALKING_RATE_TO_WALK` of its evaluation episodes (at least
 `MIN_EPISODES`, each from a fresh start state) pass; its "time to walk" is the first evaluation
 at which it does.
 """
