@@ -377,7 +377,7 @@ def plan(args: argparse.Namespace) -> list[tuple[str, dict[str, Any]]]:
 def _differences(saved: dict[str, Any], cfg: dict[str, Any]) -> list[str]:
     """Config entries in which a run directory differs from the experiment; an option newer than
     the saved run counts as equal while the experiment leaves it at the runner's default."""
-    from retd3_jax import config, envs, rundir
+    from retd3_jax import config, envs, robot, rundir
 
     defaults = config.defaults()
     keys = (set(saved) | set(cfg)) - set(REUSABLE_DIFFERENCES) - {"env"}
@@ -385,9 +385,10 @@ def _differences(saved: dict[str, Any], cfg: dict[str, Any]) -> list[str]:
            for k in sorted(keys)
            if saved.get(k) != cfg.get(k) and not (k not in saved and k in defaults and cfg.get(k) == defaults[k])]
     # Env configs compare leaf by leaf, whole: runs saved before the env config was stored whole hold
-    # only its overrides, which resolve against today's defaults (as a --resume of them does).
+    # only its overrides, which resolve against today's defaults but for the MJX model they trained
+    # under (as a --resume of them does).
     try:
-        saved_env = envs.resolved_config(**saved.get("env", {}))
+        saved_env = envs.resolved_config(**robot.with_model_before_options(saved.get("env", {})))
     except (KeyError, TypeError, ValueError) as e:
         return out + [f"--env-config: the directory's env config is no longer valid ({e})"]
     asked_env = envs.resolved_config(**cfg.get("env", {}))

@@ -147,8 +147,12 @@ def test_env_configs_compare_leaf_by_leaf_also_for_runs_that_saved_only_override
     assert cfg["env"] == envs.resolved_config(episode_length=40)  # stored whole
     assert experiments.run_state(run_dir, cfg) == "done"
     older = dict(cfg, env={"episode_length": 40})  # how runs before 2026-12-15 stored it
-    assert experiments._differences(older, cfg) == []
-    other = dict(cfg, env=envs.resolved_config(cfg["env"], reward={"velocity_cap": 0.3}))
+    # ... under the MJX model of then, which an experiment asks for with newton2_soft
+    cheap = dict(cfg, env=envs.resolved_config(cfg["env"], **envs.NAMED_CONFIGS["newton2_soft"]))
+    assert experiments._differences(older, cheap) == []
+    assert sorted(d.split(" = ")[0] for d in experiments._differences(older, cfg)) == [
+        f"--env-config: directory has {k}" for k in ("contact.solref", "solver.iterations", "solver.ls_iterations")]
+    other = dict(cheap, env=envs.resolved_config(cheap["env"], reward={"velocity_cap": 0.3}))
     cap = cfg["env"]["reward"]["velocity_cap"]
     assert experiments._differences(older, other) == [f"--env-config: directory has reward.velocity_cap = {cap!r}, asked for 0.3"]
     broken = dict(cfg, env={"no_such_key": 1})
