@@ -63,6 +63,12 @@ SOLVER_ITERATIONS = 4
 SOLVER_LS_ITERATIONS = 10
 FRICTION_CONE = "pyramidal"
 FRICTION_CONES = ("pyramidal", "elliptic")
+# How the env runs the solver's loop (envs/bounded_solver.py): "fixed" runs every iteration in every
+# world without the host round trip that MJX's early exit costs per iteration on a GPU; "early_exit"
+# is MJX's own loop. Raw mjx.step at 4096 envs: fixed 1.17x early_exit at 2 iterations (H100),
+# 0.79x at 4 (H200): "auto" takes fixed up to FIXED_LOOP_MAX_ITERATIONS (docs/benchmarks.md).
+SOLVER_LOOPS = ("auto", "fixed", "early_exit")
+FIXED_LOOP_MAX_ITERATIONS = 2
 SUBSTEPS = 5  # physics steps per control step -> 50 Hz control
 CONTROL_DT = SIM_DT * SUBSTEPS
 EPISODE_STEPS = 600

@@ -1,7 +1,9 @@
 """The env's MJX step with the solver's while loop unrolled into guarded iterations
-(retd3_jax/envs/bounded_solver.py): the same results as the loop, and no loop left."""
+(retd3_jax/envs/bounded_solver.py): the same results as the loop, and no loop left; where the env uses it."""
 
 from __future__ import annotations
+
+import re
 
 import jax
 import jax.numpy as jnp
@@ -100,3 +102,24 @@ def test_fixed_trip_step_passes_a_loopless_solver_through():
     bounded = jax.make_jaxpr(fixed_trip_step(mx))(data).jaxpr
     assert count_primitive(reference, "while") == 0
     assert [e.primitive for e in bounded.eqns] == [e.primitive for e in reference.eqns]
+
+
+def test_the_env_runs_the_fixed_loop_where_it_is_faster_and_mjx_early_exit_elsewhere():
+    from retd3_jax import envs
+
+    def loops_in_step(env):
+        state = env.reset(jax.random.PRNGKey(0))
+        return count_primitive(jax.make_jaxpr(env.step)(state, jnp.zeros(env.action_size)).jaxpr, "while")
+
+    cases = [({}, "early_exit"),  # the default model's 4 iterations
+             (envs.NAMED_CONFIGS["newton2_soft"], "fixed"),  # 2 iterations
+             ({"solver": {"iterations": robot.FIXED_LOOP_MAX_ITERATIONS + 1}}, "early_exit"),
+             ({"solver": {"loop": "fixed"}}, "fixed"),
+             ({"solver": {"iterations": 2, "loop": "early_exit"}}, "early_exit")]
+    for overrides, loop in cases:
+        env = envs.make("LaikagoWalk", **overrides)
+        assert env.solver_loop == loop, overrides
+        # One while per substep's solver in MJX's loop, none in the fixed one.
+        assert (loops_in_step(env) > 0) == (loop == "early_exit"), overrides
+    with pytest.raises(ValueError, match=re.escape("'solver.loop' must be one of ['auto', 'fixed', 'early_exit'], got 'unrolled'")):
+        envs.make("LaikagoWalk", solver={"loop": "unrolled"})

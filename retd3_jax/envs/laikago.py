@@ -77,12 +77,12 @@ def default_config() -> config_dict.ConfigDict:
         # Both measured from the ground under the base on uneven terrain.
         termination=config_dict.create(min_base_height=0.25, max_tilt=0.8),
         # MJX's constraint solver (Newton). More iterations converge further at a cost per step
-        # (docs/model.md, "Solver"); the scene's own settings by default.
+        # (docs/model.md, "Solver"); the scene's own settings by default. loop: robot.SOLVER_LOOPS.
         solver=config_dict.create(iterations=robot.SOLVER_ITERATIONS, ls_iterations=robot.SOLVER_LS_ITERATIONS,
-                                  cone=robot.FRICTION_CONE),
+                                  cone=robot.FRICTION_CONE, loop="auto"),
         # The toe-ground contact's MuJoCo solref: (time constant s, damping ratio), or (-stiffness,
-        # -damping). MuJoCo's default by default; a stiffer contact brings MJX's gait speed and COM
-        # height to PyBullet's (docs/sim2sim.md, "Contact and solver variants").
+        # -damping). Stiffer than MuJoCo's default (0.02, 1) by default: it brings MJX's gait speed and
+        # COM height to PyBullet's (docs/sim2sim.md, "Contact and solver variants").
         contact=config_dict.create(solref=robot.TOE_SOLREF),
         terrain=terrain.default_config(),
         **randomize.default_configs(),
@@ -187,6 +187,9 @@ def _validate(config: config_dict.ConfigDict) -> None:
     if config.solver.cone not in robot.FRICTION_CONES:
         raise ValueError(f"LaikagoWalk config 'solver.cone' must be one of {list(robot.FRICTION_CONES)}, "
                          f"got {config.solver.cone!r}")
+    if config.solver.loop not in robot.SOLVER_LOOPS:
+        raise ValueError(f"LaikagoWalk config 'solver.loop' must be one of {list(robot.SOLVER_LOOPS)}, "
+                         f"got {config.solver.loop!r}")
     solref = tuple(config.contact.solref)
     timeconst_ok = len(solref) == 2 and solref[0] >= 2 * config.sim_dt and solref[1] > 0
     direct_ok = len(solref) == 2 and solref[0] < 0 and solref[1] <= 0
@@ -196,6 +199,14 @@ def _validate(config: config_dict.ConfigDict) -> None:
                          f"damping ratio > 0) or (-stiffness < 0, -damping <= 0), got {list(solref)}")
     terrain.validate(config.terrain)
     randomize.validate(config)
+
+
+def solver_loop(solver: config_dict.ConfigDict) -> str:
+    """"fixed" or "early_exit": how the env runs the constraint solver's loop (robot.SOLVER_LOOPS).
+    The same physics to float rounding either way (tests/test_bounded_solver.py); only the speed differs."""
+    if solver.loop != "auto":
+        return solver.loop
+    return "fixed" if solver.iterations <= robot.FIXED_LOOP_MAX_ITERATIONS else "early_exit"
 
 
 class LaikagoWalk(Env):
@@ -242,15 +253,20 @@ class LaikagoWalk(Env):
             subtree[mj_model.body_parentid[j]] += subtree[j]
         self._subtree = np.minimum(subtree, 1.0)
         self._noise_std = jnp.asarray(perturb.noise_std())
+        self.solver_loop = solver_loop(cfg.solver)
+        base = self._mjx_model
         if perturb.model_randomised:
-            base = self._mjx_model
             # The episode's model fields are inputs of the step rather than constants of it.
-            self._mjx_step = with_bounded_loop(lambda fields, data: mjx.step(base.tree_replace(fields), data),
-                                               int(base.opt.iterations))
-        else:
+            def step(fields, data):
+                return mjx.step(base.tree_replace(fields), data)
+
+            self._mjx_step = with_bounded_loop(step, int(base.opt.iterations)) if self.solver_loop == "fixed" else step
+        elif self.solver_loop == "fixed":
             # The same physics as mjx.step, without the solver's host round trips on a GPU.
-            fixed = fixed_trip_step(self._mjx_model)
+            fixed = fixed_trip_step(base)
             self._mjx_step = lambda fields, data: fixed(data)
+        else:
+            self._mjx_step = lambda fields, data: mjx.step(base, data)
         self._generator = {k: float(v) for k, v in cfg.generator.items()}
         direction = np.asarray(cfg.reward.direction, dtype=np.float32)
         self._direction = jnp.asarray(direction / np.linalg.norm(direction))
