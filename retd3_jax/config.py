@@ -163,7 +163,8 @@ class RunConfig:
     env: dict = _field("json", {}, 'LaikagoWalk config overrides, e.g. \'{"episode_length": 300, "reward": '
                                    '{"velocity_scale": 250}}\', or a named set of them: robust (rough ground, '
                                    'randomised model, pushes; docs/terrain.md), newton2_soft (2 solver '
-                                   'iterations, MuJoCo\'s default toe contact; docs/model.md)', flag="--env-config")
+                                   'iterations, MuJoCo\'s default toe contact; docs/model.md), paper_reward (the '
+                                   'paper\'s r_v: no velocity cap, no drift penalty)', flag="--env-config")
     start_states: str = choice(envs.DEFAULT_START_STATES,
                                "fixed (default): each env restarts every training episode from its own first random "
                                "start state (Brax's AutoResetWrapper); fresh: a new random start state for every "

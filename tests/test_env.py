@@ -350,9 +350,8 @@ def test_reward_terms_and_fall_rule_shared_by_both_simulators():
     from retd3_jax.envs.laikago import default_config
 
     cfg = default_config()
-    cfg.reward.velocity_cap = cfg.reward.drift_penalty = 0.0  # the paper's r_v
-    r = cfg.reward
-    fast = robot.reward_terms(0.05, 0.03, 0.1, -0.2, 3.0, r, 0.02)  # 2.5 m/s, 3 J
+    r = envs.resolved_config(**envs.NAMED_CONFIGS["paper_reward"])["reward"]  # the paper's r_v
+    fast = robot.reward_terms(0.05, 0.03, 0.1, -0.2, 3.0, r, 0.02)  # 2.5 m/s, 3 J, 3 cm sideways
     assert fast["reward_velocity"] == pytest.approx(0.3 * 500 * 0.05)
     assert fast["reward_orientation"] == pytest.approx(0.5 * (1 - np.tan(0.16 * 0.05)))
     assert fast["reward_energy"] == pytest.approx(-0.2 * 0.1 * 3.0)

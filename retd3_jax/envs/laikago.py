@@ -112,8 +112,11 @@ def _apply_overrides(config: config_dict.ConfigDict, overrides: dict[str, Any], 
 # any direction.
 # newton2_soft: the cheaper MJX model that PyBullet agrees with less (2 Newton iterations, MuJoCo's
 # default toe contact; docs/model.md), which the ablations and benchmarks in docs/ that say so ran under.
+# paper_reward: the paper's r_v (progress only, unbounded) at our unit scales: no velocity cap, no
+# drift penalty (docs/model.md, "Return ceilings").
 NAMED_CONFIGS: dict[str, dict[str, Any]] = {
     "newton2_soft": robot.MODEL_BEFORE_OPTIONS,
+    "paper_reward": {"reward": {"velocity_cap": 0.0, "drift_penalty": 0.0}},
     "robust": {
         "action_scale": 0.25,
         "solver": {"iterations": 4, "ls_iterations": 10},
