@@ -12,6 +12,7 @@ import math
 import pytest
 
 from bench import env_throughput
+from retd3_jax import envs
 
 
 def _positive(x):
@@ -69,7 +70,7 @@ def test_env_throughput_on_a_terrain_from_env_config_toy_cpu(tmp_path, capsys):
     assert _positive(row["env"]["control_steps_per_s"]) and _positive(row["raw"]["control_steps_per_s"])
     assert row["env_nonfinite_last_step"] == 0.0
     capsys.readouterr()
-    for bad, says in (("[1]", "JSON object"), ('{"terain": {}}', "'terain'"), ("{not json", "not valid JSON"), ("robustt", "one of ['newton2_soft', 'robust']"),
+    for bad, says in (("[1]", "JSON object"), ('{"terain": {}}', "'terain'"), ("{not json", "not valid JSON"), ("robustt", f"one of {sorted(envs.NAMED_CONFIGS)}"),
                       ('{"terrain": {"kind": "rough", "rough": {"relief": -1}}}', "terrain.rough.relief")):
         with pytest.raises(SystemExit):
             env_throughput.parse_args(["--env-config", bad])

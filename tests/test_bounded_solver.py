@@ -105,21 +105,25 @@ def test_fixed_trip_step_passes_a_loopless_solver_through():
 
 
 def test_the_env_runs_the_fixed_loop_where_it_is_faster_and_mjx_early_exit_elsewhere():
+    from ml_collections import config_dict
+
     from retd3_jax import envs
+    from retd3_jax.envs.laikago import solver_loop
 
-    def loops_in_step(env):
-        state = env.reset(jax.random.PRNGKey(0))
-        return count_primitive(jax.make_jaxpr(env.step)(state, jnp.zeros(env.action_size)).jaxpr, "while")
+    def loop_of(overrides):
+        return solver_loop(config_dict.ConfigDict(envs.resolved_config(**overrides)["solver"]))
 
-    cases = [({}, "early_exit"),  # the default model's 4 iterations
-             (envs.NAMED_CONFIGS["newton2_soft"], "fixed"),  # 2 iterations
-             ({"solver": {"iterations": robot.FIXED_LOOP_MAX_ITERATIONS + 1}}, "early_exit"),
-             ({"solver": {"loop": "fixed"}}, "fixed"),
-             ({"solver": {"iterations": 2, "loop": "early_exit"}}, "early_exit")]
-    for overrides, loop in cases:
+    assert loop_of({}) == "early_exit"  # the default model's 4 iterations
+    assert loop_of(envs.NAMED_CONFIGS["newton2_soft"]) == "fixed"  # 2 iterations
+    assert loop_of({"solver": {"iterations": robot.FIXED_LOOP_MAX_ITERATIONS + 1}}) == "early_exit"
+    assert loop_of({"solver": {"loop": "fixed"}}) == "fixed"
+    assert loop_of({"solver": {"iterations": 2, "loop": "early_exit"}}) == "early_exit"
+    # The env steps the loop it names: MJX's while loops are in its step, the fixed loop leaves none.
+    for overrides, loop in (({}, "early_exit"), (envs.NAMED_CONFIGS["newton2_soft"], "fixed")):
         env = envs.make("LaikagoWalk", **overrides)
-        assert env.solver_loop == loop, overrides
-        # One while per substep's solver in MJX's loop, none in the fixed one.
-        assert (loops_in_step(env) > 0) == (loop == "early_exit"), overrides
+        assert env.solver_loop == loop
+        state = env.reset(jax.random.PRNGKey(0))
+        loops = count_primitive(jax.make_jaxpr(env.step)(state, jnp.zeros(env.action_size)).jaxpr, "while")
+        assert (loops > 0) == (loop == "early_exit"), overrides
     with pytest.raises(ValueError, match=re.escape("'solver.loop' must be one of ['auto', 'fixed', 'early_exit'], got 'unrolled'")):
-        envs.make("LaikagoWalk", solver={"loop": "unrolled"})
+        envs.resolved_config(solver={"loop": "unrolled"})
