@@ -1,6 +1,7 @@
 """The default LaikagoWalk's 50-step zero-action rollout, kept in tests/data/flat_rollout_*.npz.
 
-    JAX_PLATFORMS=cpu python tests/flat_reference.py   # writes the file of this machine's fingerprint
+    git worktree add /tmp/f7ab4a5 f7ab4a5
+    PYTHONPATH=/tmp/f7ab4a5 python tests/flat_reference.py   # writes the file of this machine's fingerprint
 
 The stored rollout is that of the env at commit f7ab4a5, which had no terrain or perturbation code,
 under its model: 2 Newton iterations and MuJoCo's default toe contact, the named config
@@ -71,7 +72,8 @@ def rollout(functions=None) -> dict[str, np.ndarray]:
     from retd3_jax import envs
 
     if functions is None:
-        env = envs.make("LaikagoWalk", **envs.NAMED_CONFIGS[CONFIG])
+        # At f7ab4a5, which writes the files, CONFIG was the default and had no name.
+        env = envs.make("LaikagoWalk", **getattr(envs, "NAMED_CONFIGS", {}).get(CONFIG, {}))
         functions = env, jax.jit(jax.vmap(env.reset)), jax.jit(jax.vmap(env.step))
     env, reset, step = functions
     state = reset(jax.random.split(jax.random.PRNGKey(0), NUM_ENVS))
