@@ -446,11 +446,13 @@ SEED_METRICS = (
     SeedMetric("walking_rate", "walking rate", True, ".2f"),
     SeedMetric("steps_to_walk", "env steps to walk", False, ",.0f"),
     # The gait of the final evaluation (the paper's Figures 8 and 9): mean over the seed's episodes.
+    SeedMetric("forward_distance", "forward distance (m)", True, ".2f"),
     SeedMetric("com_band", "COM band (cm)", False, ".1f"),
     SeedMetric("y_deviation", "max |y| (m)", False, ".2f"),
 )
 # The summary's keys of the gait scores, and their factor into the table's units.
-GAIT_KEYS = {"com_band": ("eval_com_band", 100.0), "y_deviation": ("eval_y_deviation", 1.0)}
+GAIT_KEYS = {"forward_distance": ("eval_forward_distance", 1.0), "com_band": ("eval_com_band", 100.0),
+             "y_deviation": ("eval_y_deviation", 1.0)}
 
 
 def seed_scores(run: Run) -> dict[str, np.ndarray]:
@@ -458,8 +460,8 @@ def seed_scores(run: Run) -> dict[str, np.ndarray]:
     evaluation, summary.json), walking_rate (the final evaluation's eval_walking_rate) and
     steps_to_walk (env steps of the seed's first evaluation with eval_walking_rate >=
     walking.WALKING_RATE_TO_WALK; stats.NEVER if none had), only for runs that record
-    eval_walking_rate; com_band (cm) and y_deviation (m, the episodes' max |y|), the final
-    evaluation's means, where summary.json has them."""
+    eval_walking_rate; forward_distance (m), com_band (cm) and y_deviation (m, the episodes'
+    max |y|), the final evaluation's means, where summary.json has them."""
     from retd3_jax import stats
 
     per_seed = run.summary["per_seed"]

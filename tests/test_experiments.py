@@ -320,12 +320,13 @@ def _write_run(run_dir: Path, algo: str, n_critics: int, returns: list[float], r
 
 def test_stats_tables_the_gait_lower_is_better(tmp_path):
     # TD3's seeds keep a 2 cm COM band and 0.1 m of drift, RE-TD3's 4 cm and 0.5 m: TD3 is better on both.
+    # RE-TD3 walks farther (8 m against 6 m): farther is better.
     runs = []
-    for name, algo, n, band, y in (("retd3_n4", "retd3", 4, 0.04, 0.5), ("td3", "td3", 2, 0.02, 0.1)):
+    for name, algo, n, band, y, x in (("retd3_n4", "retd3", 4, 0.04, 0.5, 8.0), ("td3", "td3", 2, 0.02, 0.1, 6.0)):
         run = _write_run(tmp_path / "exp" / name, algo, n, [100.0 + i for i in range(6)], None)
         summary = json.loads((run / "summary.json").read_text())
         for i, p in enumerate(summary["per_seed"]):
-            p.update(eval_com_band=band + 0.001 * i, eval_y_deviation=y + 0.01 * i)
+            p.update(eval_com_band=band + 0.001 * i, eval_y_deviation=y + 0.01 * i, eval_forward_distance=x + 0.1 * i)
         (run / "summary.json").write_text(json.dumps(summary))
         runs.append(run)
     out = tmp_path / "stats"
@@ -335,8 +336,10 @@ def test_stats_tables_the_gait_lower_is_better(tmp_path):
     for key in ("com_band", "y_deviation"):
         verdict = report["improvement"][key]["TD3"]
         assert verdict["better"] == "TD3" and verdict["p"]["point"] == 1.0
+    assert report["improvement"]["forward_distance"]["TD3"]["better"] == "RE-TD3"
+    assert report["learners"]["RE-TD3"]["per_seed"]["forward_distance"] == pytest.approx([8.0 + 0.1 * i for i in range(6)])
     md = (out / "stats.md").read_text()
-    assert "| COM band (cm) IQM [95 % CI] | max \\|y\\| (m) IQM [95 % CI] |" in md
+    assert "| forward distance (m) IQM [95 % CI] | COM band (cm) IQM [95 % CI] | max \\|y\\| (m) IQM [95 % CI] |" in md
     assert "- COM band (cm): TD3 > RE-TD3: P(TD3 > RE-TD3) = 1.00" in md
     assert "for env steps to walk, COM band (cm), max |y| (m): lower" not in md  # no walking rate: no such column
     assert "for COM band (cm), max |y| (m): lower" in md
